@@ -1,0 +1,245 @@
+"""All CasADi graphs of the model, built here once and reused.
+
+The SX builders (``sx_*``) are pure functions from SX expressions to SX expressions; the numeric
+code never loops over symbols. :func:`camera_graphs` wraps them in compiled ``casadi.Function``
+objects, cached per camera, that the relative next-best-view code and the measurement model call.
+The realization stage (barrier flow, NLP) builds its Functions from the same ``sx_*`` builders.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from mnbv_opt.camera import StereoCamera
+
+CRITERIA = ("trace", "det", "max_eig")
+
+
+# ---------------------------------------------------------------------------------------- builders
+def sx_project(cam: StereoCamera, p):
+    """Pixel coordinates (xL, xR, y) of a relative position p (3x1 SX)."""
+    f, b = cam.focal, cam.baseline
+    return ca.vertcat(f * (p[0] + b / 2) / p[2], f * (p[0] - b / 2) / p[2], f * p[1] / p[2])
+
+
+def sx_triangulate(cam: StereoCamera, px):
+    """Equation (1) on SX pixel coordinates."""
+    b, f = cam.baseline, cam.focal
+    d = px[0] - px[1]
+    return ca.vertcat(b * (px[0] + px[1]) / (2 * d), b * px[2] / d, b * f / d)
+
+
+def sx_jacobian(cam: StereoCamera, px):
+    """The Jacobian of (1) at pixel coordinates px, in the closed form of MODEL.md."""
+    b, f = cam.baseline, cam.focal
+    xl, xr, y = px[0], px[1], px[2]
+    d = xl - xr
+    d2 = d * d
+    J = ca.SX.zeros(3, 3)
+    J[0, 0] = -b * xr / d2
+    J[0, 1] = b * xl / d2
+    J[1, 0] = -b * y / d2
+    J[1, 1] = b * y / d2
+    J[1, 2] = b / d
+    J[2, 0] = -b * f / d2
+    J[2, 1] = b * f / d2
+    return J
+
+
+def sx_sigma_rel(cam: StereoCamera, p):
+    """Relative-frame measurement covariance ``J Q Jᵀ`` with J taken at ``project(p)``."""
+    J = sx_jacobian(cam, sx_project(cam, p))
+    return cam.pixel_sigma**2 * ca.mtimes(J, J.T)
+
+
+def sx_fused(A, S):
+    """Lemma 2.1, ``(A⁻¹ + S⁻¹)⁻¹``, written as ``A - A (A + S)⁻¹ A`` (symmetric, one inverse)."""
+    return A - ca.mtimes([A, ca.inv(A + S), A])
+
+
+def sx_max_eig_sym3(X):
+    """Largest eigenvalue of a symmetric 3x3 SX matrix (trigonometric closed form).
+
+    Smooth where the largest eigenvalue is simple; its derivative is unbounded where it is repeated.
+    """
+    q = ca.trace(X) / 3
+    p1 = X[0, 1] ** 2 + X[0, 2] ** 2 + X[1, 2] ** 2
+    p2 = (X[0, 0] - q) ** 2 + (X[1, 1] - q) ** 2 + (X[2, 2] - q) ** 2 + 2 * p1
+    pp = ca.sqrt(p2 / 6)
+    B = (X - q * ca.SX.eye(3)) / pp
+    r = ca.fmin(ca.fmax(ca.det(B) / 2, -1), 1)
+    return q + 2 * pp * ca.cos(ca.acos(r) / 3)
+
+
+def sx_criterion(X, criterion: str):
+    """Scalar uncertainty measure of a covariance: ``trace`` (the paper's), ``det`` or ``max_eig``."""
+    if criterion == "trace":
+        return ca.trace(X)
+    if criterion == "det":
+        return ca.det(X)
+    if criterion == "max_eig":
+        return sx_max_eig_sym3(X)
+    raise ValueError(f"unknown criterion {criterion!r}; expected one of {', '.join(CRITERIA)}")
+
+
+def sx_relative(r, R, xw):
+    """Relative coordinates (15) of a world point: ``Rᵀ (x̂ - r)``."""
+    return ca.mtimes(R.T, xw - r)
+
+
+def sx_fov_phi(cam: StereoCamera, p):
+    """The three squared field-of-view functions φ of (17) at relative position p."""
+    w, b, f = cam.width, cam.baseline, cam.focal
+    return ca.vertcat(
+        ((w * p[2] - b * f) / (2 * f)) ** 2 - p[0] ** 2,
+        (w * p[2] / (2 * f)) ** 2 - p[1] ** 2,
+        p[2] ** 2 - (b * f / w) ** 2,
+    )
+
+
+def sx_fov_linear(cam: StereoCamera, p):
+    """The signed set (14) as five smooth inequalities ``g >= 0`` in metres:
+    ``(wz-bf)/(2f) ∓ x``, ``wz/(2f) ∓ y``, ``z - bf/w``. Their minimum is the signed margin."""
+    w, b, f = cam.width, cam.baseline, cam.focal
+    hx = (w * p[2] - b * f) / (2 * f)
+    hy = w * p[2] / (2 * f)
+    return ca.vertcat(hx - p[0], hx + p[0], hy - p[1], hy + p[1], p[2] - b * f / w)
+
+
+def sx_psi(r, R, p_o, x_o):
+    """Equation (13): ``‖R p_o - x̂_o + r‖²``."""
+    e = ca.mtimes(R, p_o) - x_o + r
+    return ca.dot(e, e)
+
+
+def sx_barrier(cam: StereoCamera, r, R, X, rho):
+    """The barrier term of (19), ``(ρ/n) Σᵢ Σⱼ 1/φᵢⱼ``, for world points X (3 x n SX)."""
+    n = X.shape[1]
+    total = 0
+    for i in range(n):  # graph construction only: runs once per n when a Function is built
+        phi = sx_fov_phi(cam, sx_relative(r, R, X[:, i]))
+        total += ca.sum1(1 / phi)
+    return rho / n * total
+
+
+def sx_skew(w):
+    return ca.vertcat(
+        ca.horzcat(0, -w[2], w[1]),
+        ca.horzcat(w[2], 0, -w[0]),
+        ca.horzcat(-w[1], w[0], 0),
+    )
+
+
+def sx_exp_so3(w):
+    """Rodrigues' formula ``Exp(w) = I + a K + c K²`` with K = skew(w).
+
+    ``casadi.expm`` is unusable on SX (MODEL.md). ``if_else`` evaluates both branches, so the exact
+    branch gets a safe θ² (never zero) and the Taylor branch covers small angles; derivatives stay
+    finite at the identity.
+    """
+    th2 = ca.dot(w, w)
+    small = th2 < 1e-8
+    th2s = ca.if_else(small, 1.0, th2)
+    ths = ca.sqrt(th2s)
+    a = ca.if_else(small, 1 - th2 / 6 + th2**2 / 120, ca.sin(ths) / ths)
+    c = ca.if_else(small, 0.5 - th2 / 24 + th2**2 / 720, (1 - ca.cos(ths)) / th2s)
+    K = sx_skew(w)
+    return ca.SX.eye(3) + a * K + c * ca.mtimes(K, K)
+
+
+def exp_so3(w) -> np.ndarray:
+    """Numeric Rodrigues' formula (numpy), the same guarded form as :func:`sx_exp_so3`."""
+    w = np.asarray(w, dtype=float)
+    th2 = float(w @ w)
+    K = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+    if th2 < 1e-8:
+        a = 1 - th2 / 6 + th2**2 / 120
+        c = 0.5 - th2 / 24 + th2**2 / 720
+    else:
+        th = np.sqrt(th2)
+        a = np.sin(th) / th
+        c = (1 - np.cos(th)) / th2
+    return np.eye(3) + a * K + c * (K @ K)
+
+
+# ------------------------------------------------------------------------------- camera Functions
+@dataclass
+class CameraGraphs:
+    """Compiled Functions of one camera (built by :func:`camera_graphs`, cached per camera).
+
+    ``covariance(p, R) -> Σ`` (world frame, (9)); for each criterion ``h[c](p, A) -> h`` and
+    ``h_grad[c](p, A) -> (h, ∇h)`` (automatic differentiation) where A is the prior covariance in
+    the camera frame; ``nbv_rk4(c, N)`` is the arclength-parametrized gradient flow (11) over N RK4
+    steps in one call.
+    """
+
+    camera: StereoCamera
+    covariance: ca.Function
+    h: dict
+    h_grad: dict
+    _maps: dict = field(default_factory=dict)
+    _rk4: dict = field(default_factory=dict)
+
+    def covariance_batch(self, pts: np.ndarray, R: np.ndarray) -> np.ndarray:
+        """Σ for n relative positions (n, 3) and one rotation: (n, 3, 3)."""
+        n = pts.shape[0]
+        if n == 1:
+            return np.array(self.covariance(pts[0], R))[None]
+        fm = self._maps.get(n)
+        if fm is None:
+            fm = self._maps[n] = self.covariance.map(n)
+        out = np.array(fm(pts.T, R))  # 3 x 3n, blocks side by side
+        return out.reshape(3, n, 3).transpose(1, 0, 2)
+
+    def nbv_rk4(self, criterion: str, steps: int) -> ca.Function:
+        """``F(p0, A, L, eps) -> (p_end, path_length, h_end)``: ``steps`` RK4 steps of
+        ``dp/dτ = -∇h / (‖∇h‖ + eps)`` over ``τ ∈ [0, L]``, with the path length integrated alongside.
+
+        With ``eps`` far below ‖∇h‖ this is the gradient flow (11) parametrized by arclength; where
+        the gradient vanishes the speed drops to zero and the path stops.
+        """
+        key = (criterion, steps)
+        F = self._rk4.get(key)
+        if F is not None:
+            return F
+        p = ca.SX.sym("p", 3)
+        A = ca.SX.sym("A", 3, 3)
+        L = ca.SX.sym("L")
+        eps = ca.SX.sym("eps")
+        hexpr = sx_criterion(sx_fused(A, sx_sigma_rel(self.camera, p)), criterion)
+        g = ca.gradient(hexpr, p)
+        gn = ca.norm_2(g)
+        rhs = ca.Function("rhs", [p, A, eps], [ca.vertcat(-g / (gn + eps), gn / (gn + eps))])
+        ds = L / steps
+        y = ca.vertcat(p, 0)
+        for _ in range(steps):  # unrolled once, at graph construction
+            k1 = rhs(y[:3], A, eps)
+            k2 = rhs(y[:3] + ds / 2 * k1[:3], A, eps)
+            k3 = rhs(y[:3] + ds / 2 * k2[:3], A, eps)
+            k4 = rhs(y[:3] + ds * k3[:3], A, eps)
+            y = y + ds / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        h_end = ca.substitute(hexpr, p, y[:3])
+        F = ca.Function(f"nbv_rk4_{criterion}_{steps}", [p, A, L, eps], [y[:3], y[3], h_end])
+        self._rk4[key] = F
+        return F
+
+
+@lru_cache(maxsize=64)
+def camera_graphs(cam: StereoCamera) -> CameraGraphs:
+    """Build (once per camera) the covariance and uncertainty-potential Functions."""
+    p = ca.SX.sym("p", 3)
+    R = ca.SX.sym("R", 3, 3)
+    A = ca.SX.sym("A", 3, 3)
+    S_rel = sx_sigma_rel(cam, p)
+    cov = ca.Function("covariance", [p, R], [ca.mtimes([R, S_rel, R.T])], ["p", "R"], ["S"])
+    Xi = sx_fused(A, S_rel)
+    h, h_grad = {}, {}
+    for c in CRITERIA:
+        hc = sx_criterion(Xi, c)
+        h[c] = ca.Function(f"h_{c}", [p, A], [hc], ["p", "A"], ["h"])
+        h_grad[c] = ca.Function(f"h_grad_{c}", [p, A], [hc, ca.gradient(hc, p)], ["p", "A"], ["h", "g"])
+    return CameraGraphs(camera=cam, covariance=cov, h=h, h_grad=h_grad)

@@ -1,0 +1,39 @@
+import casadi as ca
+import numpy as np
+
+from mnbv_opt.symbolic import exp_so3, sx_criterion, sx_exp_so3, sx_fused
+
+from conftest import random_spd
+
+
+def test_criteria_match_numpy(rng):
+    X = ca.SX.sym("X", 3, 3)
+    fns = {c: ca.Function(c, [X], [sx_criterion(X, c)]) for c in ("trace", "det", "max_eig")}
+    for _ in range(20):
+        M = random_spd(rng, 1e-3, 50)
+        assert float(fns["trace"](M)) == np.trace(M)
+        np.testing.assert_allclose(float(fns["det"](M)), np.linalg.det(M), rtol=1e-10)
+        np.testing.assert_allclose(float(fns["max_eig"](M)), np.linalg.eigvalsh(M)[-1], rtol=1e-10)
+
+
+def test_fused_form_equals_lemma(rng):
+    A = ca.SX.sym("A", 3, 3)
+    S = ca.SX.sym("S", 3, 3)
+    f = ca.Function("f", [A, S], [sx_fused(A, S)])
+    a, s = random_spd(rng), random_spd(rng, 1e-5, 1e3)
+    np.testing.assert_allclose(np.array(f(a, s)), np.linalg.inv(np.linalg.inv(a) + np.linalg.inv(s)), rtol=1e-9)
+
+
+def test_exp_so3_is_rotation_and_smooth_at_identity(rng):
+    w = ca.SX.sym("w", 3)
+    E = sx_exp_so3(w)
+    f = ca.Function("E", [w], [E, ca.jacobian(ca.vec(E), w)])
+    for v in [np.zeros(3), 1e-6 * rng.normal(size=3), rng.normal(size=3), np.array([np.pi - 1e-3, 0, 0])]:
+        R, dR = (np.array(o) for o in f(v))
+        np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-14)
+        assert abs(np.linalg.det(R) - 1) < 1e-14
+        assert np.all(np.isfinite(dR))
+        np.testing.assert_allclose(R, exp_so3(v), atol=1e-15)
+    # derivative at the identity is the generator of so(3)
+    _, dR0 = f(np.zeros(3))
+    np.testing.assert_allclose(np.array(dR0)[:, 2].reshape(3, 3, order="F"), [[0, -1, 0], [1, 0, 0], [0, 0, 0]])
