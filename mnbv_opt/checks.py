@@ -27,30 +27,67 @@ def _out(arr: np.ndarray, single: bool):
 def as_rotation(R, name: str = "rotation", tol: float = 1e-6) -> np.ndarray:
     """Return R as a (3, 3) array; raise unless it is a proper rotation (RᵀR = I, det R = 1)."""
     R = np.asarray(R, dtype=float)
+    if R.shape == (3, 3) and _rotation_fast(R, tol):
+        return R
     if R.shape != (3, 3):
         raise InputError(f"{name} must be a 3x3 matrix, got shape {R.shape}")
-    if not np.all(np.isfinite(R)):
+    if not np.isfinite(R).all():
         raise InputError(f"{name} has a non-finite entry")
-    err = np.linalg.norm(R.T @ R - np.eye(3))
-    if err > tol or np.linalg.det(R) <= 0:
-        raise InputError(
-            f"{name} is not a rotation (|RᵀR - I| = {err:.2e}, det = {np.linalg.det(R):.6f})"
-        )
+    err = np.abs(R.T @ R - np.eye(3)).max()
+    det = float(np.linalg.det(R))
+    if err > tol or det <= 0:
+        raise InputError(f"{name} is not a rotation (max |RᵀR - I| = {err:.2e}, det = {det:.6f})")
     return R
 
 
-def as_spd(A, name: str = "covariance", rtol: float = 1e-9) -> np.ndarray:
-    """Return A (3x3 or (n, 3, 3)) as float; raise unless every matrix is symmetric positive definite."""
+def as_spd(A, name: str = "covariance", rtol: float = 1e-6) -> np.ndarray:
+    """Return A (3x3 or (n, 3, 3)) as float; raise unless every matrix is symmetric positive definite.
+
+    Symmetric: ``|A - Aᵀ| <= rtol · max|A|`` entrywise; positive definite: a Cholesky factor exists.
+    """
     A = np.asarray(A, dtype=float)
+    if A.shape == (3, 3) and _spd3_fast(A, rtol):
+        return A
     if A.ndim < 2 or A.shape[-2:] != (3, 3):
         raise InputError(f"{name} must be 3x3, got shape {A.shape}")
-    if not np.all(np.isfinite(A)):
+    if not np.isfinite(A).all():
         raise InputError(f"{name} has a non-finite entry")
-    scale = np.max(np.abs(A), axis=(-2, -1), keepdims=True)
-    asym = np.max(np.abs(A - np.swapaxes(A, -1, -2)) / np.where(scale > 0, scale, 1.0))
-    if asym > rtol * 1e3:
+    At = np.swapaxes(A, -1, -2)
+    scale = np.abs(A).max()
+    if scale == 0:
+        raise InputError(f"{name} is not positive definite (it is zero)")
+    asym = np.abs(A - At).max() / scale
+    if asym > rtol:
         raise InputError(f"{name} is not symmetric (relative asymmetry {asym:.2e})")
-    eig = np.linalg.eigvalsh(0.5 * (A + np.swapaxes(A, -1, -2)))
-    if np.any(eig <= 0):
-        raise InputError(f"{name} is not positive definite (smallest eigenvalue {eig.min():.3e})")
+    try:
+        np.linalg.cholesky(A)
+    except np.linalg.LinAlgError:
+        eig = np.linalg.eigvalsh(0.5 * (A + At))
+        raise InputError(f"{name} is not positive definite (smallest eigenvalue {eig.min():.3e})") from None
     return A
+
+
+def _spd3_fast(A: np.ndarray, rtol: float) -> bool:
+    """True when a 3x3 matrix is finite, symmetric and passes Sylvester's criterion (plain floats:
+    a few µs cheaper than numpy's linalg on the hot path). False means: take the detailed checks."""
+    (a, b, c), (b2, d, e), (c2, e2, f) = A.tolist()
+    scale = max(abs(a), abs(b), abs(c), abs(d), abs(e), abs(f), abs(b2), abs(c2), abs(e2))
+    if not (0 < scale < float("inf")):
+        return False
+    if max(abs(b - b2), abs(c - c2), abs(e - e2)) > rtol * scale:
+        return False
+    m2 = a * d - b * b
+    det = a * (d * f - e * e) - b * (b * f - e * c) + c * (b * e - d * c)
+    return a > 0 and m2 > 0 and det > 0 and det == det
+
+
+def _rotation_fast(R: np.ndarray, tol: float) -> bool:
+    """True when a 3x3 matrix is finite with orthonormal columns and a positive determinant."""
+    c0, c1, c2 = R.T.tolist()
+    dot = lambda u, v: u[0] * v[0] + u[1] * v[1] + u[2] * v[2]  # noqa: E731
+    err = max(
+        abs(dot(c0, c0) - 1), abs(dot(c1, c1) - 1), abs(dot(c2, c2) - 1),
+        abs(dot(c0, c1)), abs(dot(c0, c2)), abs(dot(c1, c2)),
+    )
+    cross = (c0[1] * c1[2] - c0[2] * c1[1], c0[2] * c1[0] - c0[0] * c1[2], c0[0] * c1[1] - c0[1] * c1[0])
+    return err <= tol and dot(cross, c2) > 0

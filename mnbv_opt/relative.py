@@ -20,6 +20,7 @@ import numpy as np
 
 from mnbv_opt.camera import StereoCamera
 from mnbv_opt.checks import as_points, as_rotation, as_spd
+from mnbv_opt.compiled import Buffered, compiled
 from mnbv_opt.errors import InputError, SolverError
 from mnbv_opt.symbolic import CRITERIA, camera_graphs
 
@@ -151,30 +152,67 @@ def next_best_view(
     p0 = _start_point(camera, p_start)
     if not (math.isfinite(max_travel) and max_travel >= 0):
         raise InputError(f"max_travel must be a non-negative number of metres, got {max_travel}")
-    graphs = camera_graphs(camera)
-    h0, g0 = graphs.h_grad[criterion](p0, A)
-    h0 = float(h0)
-    gnorm = float(np.linalg.norm(np.array(g0)))
-    if not math.isfinite(h0) or not math.isfinite(gnorm):
-        raise SolverError(f"uncertainty potential is not finite at {p0.tolist()}")
-    eps = GRAD_RTOL * abs(h0)
-    if gnorm <= eps or max_travel == 0:
-        return NBVResult(p0.copy(), p0.copy(), h0, h0, 0.0, 0, gnorm, 0.0, criterion)
+    return planner(camera, criterion).solve(p0, A, float(max_travel), tol, max_steps)
 
-    steps = 2
-    prev = graphs.nbv_rk4(criterion, steps)(p0, A, max_travel, eps)
-    while True:
-        cur = graphs.nbv_rk4(criterion, 2 * steps)(p0, A, max_travel, eps)
-        err = float(np.linalg.norm(np.array(cur[0]) - np.array(prev[0]))) / 15.0
-        steps *= 2
-        if err <= tol or steps >= max_steps:
-            break
-        prev = cur
-    p_end = np.array(cur[0]).ravel()
-    length = min(float(cur[1]), max_travel)
-    h_end = float(cur[2])
-    if not (np.all(np.isfinite(p_end)) and p_end[2] > 0 and h_end <= h0):
-        raise SolverError(
-            f"next best view integration failed from {p0.tolist()} (end {p_end.tolist()}, h {h0:.3e} -> {h_end:.3e})"
-        )
-    return NBVResult(p_end, p0.copy(), h0, h_end, length, steps, gnorm, err, criterion)
+
+#: RK4 steps of the first, fused step-doubling pair (N and 2N in one call)
+PAIR_STEPS = 4
+
+
+class NBVPlanner:
+    """The relative next best view of one camera and criterion, on the hot path: the step-doubling
+    pair is one natively compiled Function called through a zero-copy buffer; refinement, rarely
+    needed, doubles the steps with further Functions. Inputs are not validated here (see
+    :func:`next_best_view`): p0 (3,) with z > 0, A the camera-frame prior (3, 3) SPD, L >= 0."""
+
+    def __init__(self, camera: StereoCamera, criterion: str = "trace"):
+        _check_criterion(criterion)
+        self.camera = camera
+        self.criterion = criterion
+        self.graphs = camera_graphs(camera)
+        self._pair = Buffered(compiled(self.graphs.nbv_pair(criterion, PAIR_STEPS)))
+        self._refine: dict[int, object] = {}
+
+    def solve(self, p0: np.ndarray, A: np.ndarray, L: float, tol: float = 1e-9, max_steps: int = 1024) -> NBVResult:
+        args = self._pair.args
+        args[0][:] = p0
+        args[1][:] = A.ravel(order="F")
+        args[2][0] = L
+        args[3][0] = GRAD_RTOL
+        h0, gn, pa, _, pb, lb, hb = self._pair()
+        h0, gnorm = float(h0[0]), float(gn[0])
+        if not (math.isfinite(h0) and math.isfinite(gnorm)):
+            raise SolverError(f"uncertainty potential is not finite at {p0.tolist()}")
+        if gnorm <= GRAD_RTOL * abs(h0) or L == 0:
+            return NBVResult(p0.copy(), p0.copy(), h0, h0, 0.0, 0, gnorm, 0.0, self.criterion)
+        steps = 2 * PAIR_STEPS
+        err = float(np.linalg.norm(pb - pa)) / 15.0
+        p_end, length, h_end = pb.copy(), float(lb[0]), float(hb[0])
+        prev = p_end
+        while err > tol and steps < max_steps:
+            steps *= 2
+            F = self._refine.get(steps)
+            if F is None:
+                F = self._refine[steps] = compiled(self.graphs.nbv_rk4(self.criterion, steps))
+            out = F(p0, A, L, GRAD_RTOL * abs(h0))
+            p_end, length, h_end = np.array(out[0]).ravel(), float(out[1]), float(out[2])
+            err = float(np.linalg.norm(p_end - prev)) / 15.0
+            prev = p_end
+        length = min(length, L)
+        if not (np.all(np.isfinite(p_end)) and p_end[2] > 0 and h_end <= h0):
+            raise SolverError(
+                f"next best view integration failed from {p0.tolist()} (end {p_end.tolist()}, h {h0:.3e} -> {h_end:.3e})"
+            )
+        return NBVResult(p_end, p0.copy(), h0, h_end, length, steps, gnorm, err, self.criterion)
+
+
+_PLANNERS: dict[tuple, NBVPlanner] = {}
+
+
+def planner(camera: StereoCamera, criterion: str = "trace") -> NBVPlanner:
+    """The cached :class:`NBVPlanner` of a camera and criterion (built and compiled once per process)."""
+    key = (camera, criterion)
+    P = _PLANNERS.get(key)
+    if P is None:
+        P = _PLANNERS[key] = NBVPlanner(camera, criterion)
+    return P

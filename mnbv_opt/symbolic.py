@@ -195,17 +195,9 @@ class CameraGraphs:
         out = np.array(fm(pts.T, R))  # 3 x 3n, blocks side by side
         return out.reshape(3, n, 3).transpose(1, 0, 2)
 
-    def nbv_rk4(self, criterion: str, steps: int) -> ca.Function:
-        """``F(p0, A, L, eps) -> (p_end, path_length, h_end)``: ``steps`` RK4 steps of
-        ``dp/dτ = -∇h / (‖∇h‖ + eps)`` over ``τ ∈ [0, L]``, with the path length integrated alongside.
-
-        With ``eps`` far below ‖∇h‖ this is the gradient flow (11) parametrized by arclength; where
-        the gradient vanishes the speed drops to zero and the path stops.
-        """
-        key = (criterion, steps)
-        F = self._rk4.get(key)
-        if F is not None:
-            return F
+    def _flow_expr(self, criterion: str):
+        """Symbols ``(p, A, L, eps)`` and a builder ``integrate(steps) -> (p_end, length, h_end)``
+        for the arclength flow ``dp/dτ = -∇h / (‖∇h‖ + eps)``, ``τ ∈ [0, L]``, by RK4."""
         p = ca.SX.sym("p", 3)
         A = ca.SX.sym("A", 3, 3)
         L = ca.SX.sym("L")
@@ -214,17 +206,50 @@ class CameraGraphs:
         g = ca.gradient(hexpr, p)
         gn = ca.norm_2(g)
         rhs = ca.Function("rhs", [p, A, eps], [ca.vertcat(-g / (gn + eps), gn / (gn + eps))])
-        ds = L / steps
-        y = ca.vertcat(p, 0)
-        for _ in range(steps):  # unrolled once, at graph construction
-            k1 = rhs(y[:3], A, eps)
-            k2 = rhs(y[:3] + ds / 2 * k1[:3], A, eps)
-            k3 = rhs(y[:3] + ds / 2 * k2[:3], A, eps)
-            k4 = rhs(y[:3] + ds * k3[:3], A, eps)
-            y = y + ds / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        h_end = ca.substitute(hexpr, p, y[:3])
-        F = ca.Function(f"nbv_rk4_{criterion}_{steps}", [p, A, L, eps], [y[:3], y[3], h_end])
-        self._rk4[key] = F
+        hfun = ca.Function("h", [p, A], [hexpr])
+
+        def integrate(steps):
+            ds = L / steps
+            y = ca.vertcat(p, 0)
+            for _ in range(steps):  # unrolled once, at graph construction
+                k1 = rhs(y[:3], A, eps)
+                k2 = rhs(y[:3] + ds / 2 * k1[:3], A, eps)
+                k3 = rhs(y[:3] + ds / 2 * k2[:3], A, eps)
+                k4 = rhs(y[:3] + ds * k3[:3], A, eps)
+                y = y + ds / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            return y[:3], y[3], hfun(y[:3], A)
+
+        return (p, A, L, eps), (hexpr, gn), integrate
+
+    def nbv_rk4(self, criterion: str, steps: int) -> ca.Function:
+        """``F(p0, A, L, eps) -> (p_end, path_length, h_end)``: ``steps`` RK4 steps of
+        ``dp/dτ = -∇h / (‖∇h‖ + eps)`` over ``τ ∈ [0, L]``, with the path length integrated alongside.
+
+        With ``eps`` far below ‖∇h‖ this is the gradient flow (11) parametrized by arclength; where
+        the gradient vanishes the speed drops to zero and the path stops.
+        """
+        key = ("rk4", criterion, steps)
+        F = self._rk4.get(key)
+        if F is None:
+            args, _, integrate = self._flow_expr(criterion)
+            F = ca.Function(f"nbv_rk4_{criterion}_{steps}", list(args), list(integrate(steps)))
+            self._rk4[key] = F
+        return F
+
+    def nbv_pair(self, criterion: str, steps: int) -> ca.Function:
+        """One call for the usual case: ``F(p0, A, L, rtol) -> (h0, ‖∇h(p0)‖, p_N, len_N, p_2N, len_2N, h_2N)``,
+        the flow integrated with N and with 2N RK4 steps (the step-doubling pair), with the speed
+        regularization ``eps = rtol · |h(p0)|``."""
+        key = ("pair", criterion, steps)
+        F = self._rk4.get(key)
+        if F is None:
+            (p, A, L, eps), (h0, gn0), integrate = self._flow_expr(criterion)
+            rtol = ca.SX.sym("rtol")
+            pa, la, _ = integrate(steps)
+            pb, lb, hb = integrate(2 * steps)
+            outs = ca.substitute([h0, gn0, pa, la, pb, lb, hb], [eps], [rtol * ca.fabs(h0)])
+            F = ca.Function(f"nbv_pair_{criterion}_{steps}", [p, A, L, rtol], outs)
+            self._rk4[key] = F
         return F
 
 
@@ -243,3 +268,113 @@ def camera_graphs(cam: StereoCamera) -> CameraGraphs:
         h[c] = ca.Function(f"h_{c}", [p, A], [hc], ["p", "A"], ["h"])
         h_grad[c] = ca.Function(f"h_grad_{c}", [p, A], [hc, ca.gradient(hc, p)], ["p", "A"], ["h", "g"])
     return CameraGraphs(camera=cam, covariance=cov, h=h, h_grad=h_grad)
+
+
+# ---------------------------------------------------------------------- barrier objective (19)
+def sx_relative_batch(r, R, X):
+    """(15) for every column of X (3 x n): ``Rᵀ (X - r 1ᵀ)``, a 3 x n expression.
+
+    Built with matrix operations, so constructing the graph costs a few Python calls whatever n is.
+    """
+    return ca.mtimes(R.T, X - ca.repmat(r, 1, X.shape[1]))
+
+
+def sx_fov_phi_batch(cam: StereoCamera, P):
+    """The φ of (17) for every column of P (3 x n relative positions): a 3 x n expression.
+
+    Column i is :func:`sx_fov_phi` of ``P[:, i]``.
+    """
+    w, b, f = cam.width, cam.baseline, cam.focal
+    x, y, z = P[0, :], P[1, :], P[2, :]
+    return ca.vertcat(
+        ((w * z - b * f) / (2 * f)) ** 2 - x**2,
+        (w * z / (2 * f)) ** 2 - y**2,
+        z**2 - (b * f / w) ** 2,
+    )
+
+
+def sx_fov_linear_batch(cam: StereoCamera, P):
+    """The five signed slacks of (14) (as in :func:`sx_fov_linear`) for every column of P: 5 x n."""
+    w, b, f = cam.width, cam.baseline, cam.focal
+    x, y, z = P[0, :], P[1, :], P[2, :]
+    hx = (w * z - b * f) / (2 * f)
+    hy = w * z / (2 * f)
+    return ca.vertcat(hx - x, hx + x, hy - y, hy + y, z - b * f / w)
+
+
+def sx_barrier_batch(cam: StereoCamera, r, R, X, rho):
+    """The barrier term of (19), ``(ρ/n) Σᵢ Σⱼ 1/φᵢⱼ``: the same value as :func:`sx_barrier`,
+    built with matrix operations instead of a Python loop over the targets."""
+    n = X.shape[1]
+    phi = sx_fov_phi_batch(cam, sx_relative_batch(r, R, X))
+    return rho / n * ca.sum2(ca.sum1(1 / phi))
+
+
+def sx_psi_hat(cam: StereoCamera, r, R, X, p_o, x_o, rho):
+    """The barrier objective (19): ``ψ̂ = ψ + (ρ/n) Σᵢ Σⱼ 1/φᵢⱼ`` with ψ of (13)."""
+    return sx_psi(r, R, p_o, x_o) + sx_barrier_batch(cam, r, R, X, rho)
+
+
+def sx_vee(S):
+    """The vector ``w`` of a skew matrix ``S = skew(w)`` (the inverse of :func:`sx_skew`)."""
+    return ca.vertcat(S[2, 1], S[0, 2], S[1, 0])
+
+
+def sx_rotation_gradient(R, G):
+    """Riemannian gradient on SO(3) from the Euclidean gradient ``G = ∂f/∂R`` (3x3).
+
+    Along ``R·Exp(εΩ)`` (Ω skew) the derivative is ``tr(Gᵀ R Ω) = tr((RᵀG)ᵀ Ω)``, so the skew part
+    ``(RᵀG - GᵀR)/2`` is the gradient in the sense of (21)-(25): ``d/dε f(R Exp(εΩ)) = tr(∇_Rᵀ Ω)``.
+    """
+    M = ca.mtimes(R.T, G)
+    return (M - M.T) / 2
+
+
+@dataclass
+class BarrierGraphs:
+    """Compiled Functions of the barrier objective (19) for one camera and n targets
+    (built by :func:`barrier_graphs`, cached per ``(camera, n)``).
+
+    Inputs everywhere are ``(r (3), R (3x3), X (3 x n world targets), p_o (3), x_o (3), rho)``.
+
+    ``value -> (psi, psi_hat, margin)``: (13), (19) and the smallest of the 5n signed slacks of (14)
+    (metres; ψ̂ is only meaningful where margin > 0: the squared φ are positive behind the camera too).
+    ``gradient -> (psi_hat, g_r (3), g_R (3x3 skew))``: the gradients of (19) by automatic
+    differentiation, g_R in the sense ``d/dε ψ̂(r, R Exp(εΩ)) = tr(g_Rᵀ Ω)`` (as (21)-(25)).
+    ``core -> (psi_hat, psi, margin, g_r, w)`` with ``g_R = skew(w)``: everything one step of the
+    barrier flow needs at a pose, in one graph.
+    """
+
+    camera: StereoCamera
+    n: int
+    value: ca.Function
+    gradient: ca.Function
+    core: ca.Function
+
+
+@lru_cache(maxsize=64)
+def barrier_graphs(cam: StereoCamera, n: int) -> BarrierGraphs:
+    """Build (once per camera and target count) the Functions of the barrier objective (19)."""
+    n = int(n)
+    if n < 1:
+        raise ValueError(f"need at least one target, got n = {n}")
+    r = ca.SX.sym("r", 3)
+    R = ca.SX.sym("R", 3, 3)
+    X = ca.SX.sym("X", 3, n)
+    p_o = ca.SX.sym("p_o", 3)
+    x_o = ca.SX.sym("x_o", 3)
+    rho = ca.SX.sym("rho")
+    args, names = [r, R, X, p_o, x_o, rho], ["r", "R", "X", "p_o", "x_o", "rho"]
+    psi = sx_psi(r, R, p_o, x_o)
+    psi_hat = psi + sx_barrier_batch(cam, r, R, X, rho)
+    margin = ca.mmin(sx_fov_linear_batch(cam, sx_relative_batch(r, R, X)))
+    g = ca.gradient(psi_hat, ca.vertcat(r, ca.vec(R)))  # one reverse sweep for both blocks
+    g_r = g[:3]
+    g_R = sx_rotation_gradient(R, ca.reshape(g[3:], 3, 3))
+    value = ca.Function(f"barrier_value_{n}", args, [psi, psi_hat, margin], names, ["psi", "psi_hat", "margin"])
+    gradient = ca.Function(f"barrier_gradient_{n}", args, [psi_hat, g_r, g_R], names, ["psi_hat", "g_r", "g_R"])
+    core = ca.Function(
+        f"barrier_core_{n}", args, [psi_hat, psi, margin, g_r, sx_vee(g_R)], names,
+        ["psi_hat", "psi", "margin", "g_r", "w"],
+    )
+    return BarrierGraphs(camera=cam, n=n, value=value, gradient=gradient, core=core)

@@ -1,0 +1,110 @@
+"""Native compilation of CasADi Functions for the hot path, with a disk cache and a fallback.
+
+:func:`compiled` takes a ``casadi.Function`` (SX), generates its C code, compiles it with the system
+C compiler into a shared library under a cache directory keyed by the hash of the code, and loads it
+back with ``casadi.external``. Identical graphs (the same camera, the same n) reuse the library
+across processes and sessions, so Monte Carlo workers do not recompile. When no compiler is found,
+compilation fails, or ``MNBV_COMPILE=0`` is set, the original (virtual-machine) Function is returned:
+results are the same to rounding, only slower. Tests compare both paths.
+
+Environment: ``MNBV_COMPILE`` (``0`` disables), ``MNBV_CACHE_DIR`` (default ``~/.cache/mnbv_opt``),
+``CC`` (default ``gcc``, else ``cc``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import threading
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+_LOCK = threading.Lock()
+_MEMO: dict[str, ca.Function] = {}
+_FAILED: set[str] = set()
+
+
+def compile_enabled() -> bool:
+    """Whether native compilation is on (``MNBV_COMPILE`` not ``0``) and a C compiler exists."""
+    return os.environ.get("MNBV_COMPILE", "1") != "0" and _compiler() is not None
+
+
+def _compiler() -> str | None:
+    cc = os.environ.get("CC")
+    if cc and shutil.which(cc):
+        return cc
+    for cand in ("gcc", "cc", "clang"):
+        if shutil.which(cand):
+            return cand
+    return None
+
+
+def cache_dir() -> Path:
+    d = Path(os.environ.get("MNBV_CACHE_DIR", Path.home() / ".cache" / "mnbv_opt"))
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+def compiled(F: ca.Function) -> ca.Function:
+    """Return a natively compiled equivalent of ``F`` (same name, inputs, outputs), or ``F`` itself."""
+    if not compile_enabled():
+        return F
+    name = F.name()
+    with tempfile.TemporaryDirectory() as tmp:
+        cfile = Path(tmp) / f"{name}.c"
+        cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+        cg.add(F)
+        cg.generate(tmp + os.sep)
+        code = cfile.read_bytes()
+    key = hashlib.sha256(code + _compiler().encode()).hexdigest()[:20]
+    with _LOCK:
+        if key in _MEMO:
+            return _MEMO[key]
+        if key in _FAILED:
+            return F
+        lib = cache_dir() / f"{name}_{key}.so"
+        if not lib.exists():
+            src = cache_dir() / f"{name}_{key}.c"
+            src.write_bytes(code)
+            tmp_lib = lib.with_suffix(f".{os.getpid()}.tmp.so")
+            cmd = [_compiler(), "-O2", "-fPIC", "-shared", "-o", str(tmp_lib), str(src), "-lm"]
+            try:
+                subprocess.run(cmd, check=True, capture_output=True, timeout=300)
+                os.replace(tmp_lib, lib)  # atomic: concurrent workers never load a half-written file
+            except (OSError, subprocess.SubprocessError):
+                _FAILED.add(key)
+                return F
+            finally:
+                src.unlink(missing_ok=True)
+        try:
+            G = ca.external(name, str(lib))
+        except RuntimeError:
+            _FAILED.add(key)
+            return F
+        _MEMO[key] = G
+        return G
+
+
+class Buffered:
+    """Zero-copy calls of a Function through ``Function.buffer()``: inputs and outputs are numpy
+    arrays owned by this object (``args[i]``, ``res[i]``, flat, column-major for matrices); fill the
+    inputs in place and call :meth:`__call__` (about 1 µs of overhead instead of ~15 µs)."""
+
+    def __init__(self, F: ca.Function):
+        self.F = F
+        self.args = [np.zeros(F.nnz_in(i)) for i in range(F.n_in())]
+        self.res = [np.zeros(F.nnz_out(i)) for i in range(F.n_out())]
+        self._buf, self._trig = F.buffer()
+        for i, a in enumerate(self.args):
+            self._buf.set_arg(i, memoryview(a))
+        for i, r in enumerate(self.res):
+            self._buf.set_res(i, memoryview(r))
+
+    def __call__(self):
+        self._trig()
+        return self.res
