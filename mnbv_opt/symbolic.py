@@ -330,6 +330,71 @@ def sx_rotation_gradient(R, G):
     return (M - M.T) / 2
 
 
+def sx_barrier_terms(cam: StereoCamera, r, R, X):
+    """The per-target sums of the barrier (19) and of its gradient by the paper's (22)-(24).
+
+    For target i with relative position ``q = Rᵀ (x̂_i - r) = (x, y, z)`` (15) and φ of (17):
+    ``a = ∂/∂q Σⱼ 1/φⱼ = (2x/φ1², 2y/φ2², -(w hx/f)/φ1² - (w hy/f)/φ2² - 2z/φ3²)`` (chain rule (22),
+    ``hx = (wz - bf)/(2f)``, ``hy = wz/(2f)``). With (23)-(24), ``∇_r q_k = -R e_k`` and
+    ``∇_R q_k = ½[q e_kᵀ - e_k qᵀ]``, target i contributes ``-R a`` to ∇_r and ``½(q aᵀ - a qᵀ)
+    = skew(½ a × q)`` to ∇_R.
+
+    Returns ``(B, A, C, margin)``: ``B = Σᵢ Σⱼ 1/φᵢⱼ``, ``A = Σᵢ aᵢ``, ``C = Σᵢ aᵢ × qᵢ`` and the
+    smallest of the 5n signed slacks of (14). X is 3 x n (SX or MX symbols' SX, built with matrix ops).
+    """
+    w, b, f = cam.width, cam.baseline, cam.focal
+    Q = sx_relative_batch(r, R, X)
+    x, y, z = Q[0, :], Q[1, :], Q[2, :]
+    hx = (w * z - b * f) / (2 * f)
+    hy = w * z / (2 * f)
+    i1 = 1 / (hx * hx - x * x)
+    i2 = 1 / (hy * hy - y * y)
+    i3 = 1 / (z * z - (b * f / w) ** 2)
+    s1, s2, s3 = i1 * i1, i2 * i2, i3 * i3
+    ax, ay = 2 * x * s1, 2 * y * s2
+    az = -(w / f) * (hx * s1 + hy * s2) - 2 * z * s3
+    B = ca.sum2(i1 + i2 + i3)
+    A = ca.vertcat(ca.sum2(ax), ca.sum2(ay), ca.sum2(az))
+    C = ca.vertcat(ca.sum2(ay * z - az * y), ca.sum2(az * x - ax * z), ca.sum2(ax * y - ay * x))
+    margin = ca.mmin(ca.vertcat(hx - x, hx + x, hy - y, hy + y, z - b * f / w))
+    return B, A, C, margin
+
+
+def sx_psi_gradient(r, R, p_o, x_o):
+    """(13) and its gradients (21): ``ψ``, ``∇_r ψ = 2 (R p_o - x̂_o + r)`` and the vector ``p_o × u``
+    of ``∇_R ψ = u p_oᵀ - p_o uᵀ = skew(p_o × u)``, ``u = Rᵀ (r - x̂_o)``."""
+    d = r - x_o
+    e = ca.mtimes(R, p_o) + d
+    u = ca.mtimes(R.T, d)
+    return ca.dot(e, e), 2 * e, ca.cross(p_o, u)
+
+
+@lru_cache(maxsize=64)
+def barrier_kernel(cam: StereoCamera) -> ca.Function:
+    """Per-target Function ``(r, R, x) -> (B, A (3), C (3), m)``: :func:`sx_barrier_terms` of one
+    target. ``kernel.map(n, ...)`` with the sums reduced gives them for n targets with a graph
+    whose size does not grow with n (used by :func:`barrier_graphs` for large n)."""
+    r = ca.SX.sym("r", 3)
+    R = ca.SX.sym("R", 3, 3)
+    x = ca.SX.sym("x", 3)
+    return ca.Function(
+        "barrier_kernel", [r, R, x], list(sx_barrier_terms(cam, r, R, x)), ["r", "R", "x"], ["B", "A", "C", "m"]
+    )
+
+
+#: above this many targets :func:`barrier_graphs` builds ``core`` by mapping :func:`barrier_kernel`
+#: (an MX graph of constant size) instead of inlining every target in one SX graph.
+BARRIER_INLINE_MAX_N = 24
+
+
+def _core_outputs(r, R, p_o, x_o, rho, n, B, A, C, margin):
+    """``(psi_hat, psi, margin, g_r, w)`` of (19), (21)-(25) from the sums of :func:`sx_barrier_terms`:
+    ``∇_r ψ̂ = 2e - (ρ/n) R A``, ``∇_R ψ̂ = skew(w)``, ``w = p_o × u + (ρ/2n) C``."""
+    psi, g_psi, w_psi = sx_psi_gradient(r, R, p_o, x_o)
+    c = rho / n
+    return psi + c * B, psi, margin, g_psi - c * ca.mtimes(R, A), w_psi + (c / 2) * C
+
+
 @dataclass
 class BarrierGraphs:
     """Compiled Functions of the barrier objective (19) for one camera and n targets
@@ -340,9 +405,13 @@ class BarrierGraphs:
     ``value -> (psi, psi_hat, margin)``: (13), (19) and the smallest of the 5n signed slacks of (14)
     (metres; ψ̂ is only meaningful where margin > 0: the squared φ are positive behind the camera too).
     ``gradient -> (psi_hat, g_r (3), g_R (3x3 skew))``: the gradients of (19) by automatic
-    differentiation, g_R in the sense ``d/dε ψ̂(r, R Exp(εΩ)) = tr(g_Rᵀ Ω)`` (as (21)-(25)).
+    differentiation of the SX graph of (19), g_R the skew part of ``Rᵀ ∂ψ̂/∂R``, i.e. in the sense
+    ``d/dε ψ̂(r, R Exp(εΩ)) = tr(g_Rᵀ Ω)`` of (21)-(25).
     ``core -> (psi_hat, psi, margin, g_r, w)`` with ``g_R = skew(w)``: everything one step of the
-    barrier flow needs at a pose, in one graph.
+    barrier flow needs at a pose, with the gradients in the paper's closed forms (21)-(25)
+    (:func:`sx_barrier_terms`; cheaper than the AD graph). For ``n <= BARRIER_INLINE_MAX_N`` it is
+    one SX graph; above, an MX graph that maps :func:`barrier_kernel` over the targets (constant
+    size, builds in milliseconds for n = 500). ``core`` can also be called with MX inputs.
     """
 
     camera: StereoCamera
@@ -373,8 +442,21 @@ def barrier_graphs(cam: StereoCamera, n: int) -> BarrierGraphs:
     g_R = sx_rotation_gradient(R, ca.reshape(g[3:], 3, 3))
     value = ca.Function(f"barrier_value_{n}", args, [psi, psi_hat, margin], names, ["psi", "psi_hat", "margin"])
     gradient = ca.Function(f"barrier_gradient_{n}", args, [psi_hat, g_r, g_R], names, ["psi_hat", "g_r", "g_R"])
-    core = ca.Function(
-        f"barrier_core_{n}", args, [psi_hat, psi, margin, g_r, sx_vee(g_R)], names,
-        ["psi_hat", "psi", "margin", "g_r", "w"],
-    )
+    out_names = ["psi_hat", "psi", "margin", "g_r", "w"]
+    if n <= BARRIER_INLINE_MAX_N:
+        outs = _core_outputs(r, R, p_o, x_o, rho, n, *sx_barrier_terms(cam, r, R, X))
+        core = ca.Function(f"barrier_core_{n}", args, list(outs), names, out_names)
+    else:
+        # small SX pieces around one mapped kernel call: the graph size does not depend on n
+        kmap = barrier_kernel(cam).map(f"barrier_kernel_map_{n}", "serial", n, [0, 1], [0, 1, 2])
+        B, A, C, m = ca.SX.sym("B"), ca.SX.sym("A", 3), ca.SX.sym("C", 3), ca.SX.sym("m", 1, n)
+        assemble = ca.Function(
+            "barrier_assemble", [r, R, p_o, x_o, rho, B, A, C, m],
+            list(_core_outputs(r, R, p_o, x_o, rho, n, B, A, C, ca.mmin(m))),
+        )
+        mx = [ca.MX.sym(nm, a.sparsity()) for nm, a in zip(names, args, strict=True)]
+        rm, Rm, Xm, pm, xm, rhom = mx
+        core = ca.Function(
+            f"barrier_core_{n}", mx, assemble(rm, Rm, pm, xm, rhom, *kmap(rm, Rm, Xm)), names, out_names
+        )
     return BarrierGraphs(camera=cam, n=n, value=value, gradient=gradient, core=core)

@@ -1,0 +1,511 @@
+"""Realization of the next best view by the paper's barrier gradient flow (19)-(25).
+
+The barrier objective (19) is ``ψ̂(r, R) = ψ(r, R) + (ρ/n) Σᵢ Σⱼ 1/φᵢⱼ`` with ψ of (13) and the
+squared field-of-view functions φ of (17). The flow (20) is ``ṙ = -K ∇_r ψ̂``, ``Ṙ = -R ∇_R ψ̂``
+with the gradients (21)-(25); here it is integrated on R³ × SO(3) by explicit steps
+
+    r ← r - Δt K ∇_r ψ̂,    R ← R · Exp(-Δt ∇_R ψ̂)        (Exp by Rodrigues' formula),
+
+so R stays a rotation to rounding (∇_R ψ̂ is skew). Step control: a step is accepted only if it
+decreases ψ̂ **and** keeps every target strictly inside the signed field-of-view set (14) (all five
+linear slacks of every target above the safety margin). The squared φ of (17) are positive again
+in the mirrored region behind the camera, so ``φ > 0`` alone would let a large step jump there
+(MODEL.md). A rejected step keeps the pose and shrinks Δt; an accepted one grows it. With a travel
+limit each step's translation is capped (same direction, shorter step) so that the camera path
+never exceeds it.
+
+Speed: one complete controlled step (Rodrigues candidate, barrier value and gradients at the
+candidate, acceptance test, Δt adaptation, travel accounting, stopping tests) is one CasADi graph,
+built once per ``(camera, n)``: SX for small n; for large n an MX graph around the per-target
+kernel mapped over the targets (:func:`mnbv_opt.symbolic.barrier_graphs`), so its size does not
+grow with n. A chunk of N steps is one Function — N calls of the step compiled to C by
+:mod:`mnbv_opt.compiled` (or, without a compiler, the N steps unrolled in SX for CasADi's virtual
+machine) — called through ``Function.buffer()``; Python only tests the status between chunks. All
+instance data (targets, ``p_o``, ``x̂_o``, ρ, K, margin, travel, tolerances) are inputs, so the
+Functions are reused across instances. The state (one column of a chunk's output) is laid out as
+in :data:`STATE`; a stopped state passes through the remaining steps of its chunk unchanged.
+
+Behaviour worth knowing (Olympic-like instances, paper's ρ = 1e-2, K = 0.1): the rotation block is
+much stiffer than the translation block (K = 0.1), so the accepted Δt hovers near the explicit
+stability limit (~0.05-0.1) and a 3.33 cm travel limit takes ~250-400 steps. ψ drops to its floor
+within a few hundred steps, but the floor is not 0: at the minimum of ψ̂, ``∇_r ψ = -∇_r(barrier)``,
+so ``|R p_o - x̂_o + r| ≈ (ρ/2n) |Σᵢ R aᵢ|`` (cm-level for targets at 1.5-3 m with ρ = 1e-2). The
+minimizer of ψ̂ along ψ's family of minimizers is often metres away (the barrier prefers other
+orientations), so without a travel limit the flow usually ends at ``max_iter``, still drifting.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from mnbv_opt.camera import StereoCamera
+from mnbv_opt.compiled import compile_enabled, compiled
+from mnbv_opt.errors import InputError
+from mnbv_opt.realization import Realization, RealizationSpec
+from mnbv_opt.symbolic import barrier_graphs, sx_exp_so3
+
+# ------------------------------------------------------------------------------ state and statuses
+#: index of each entry of the flow state vector (R is stored column-major).
+STATE = {
+    "r": slice(0, 3),
+    "R": slice(3, 12),
+    "dt": 12,  # the current trial step Δt of the flow (20)
+    "path": 13,  # path length Σ|Δr| over accepted steps, metres
+    "psi_hat": 14,  # ψ̂ (19) at the current pose
+    "psi": 15,  # ψ (13) at the current pose
+    "margin": 16,  # smallest signed slack of (14) over all targets, metres
+    "g_r": slice(17, 20),  # ∇_r ψ̂ at the current pose
+    "w": slice(20, 23),  # ∇_R ψ̂ = skew(w) at the current pose
+    "grad_norm": 23,  # sqrt(|∇_r ψ̂|² + ‖∇_R ψ̂‖_F²)
+    "iter": 24,  # steps attempted (accepted + rejected)
+    "accepted": 25,  # steps accepted
+    "status": 26,  # STATUS code, 0 while running
+    "last_accepted": 27,  # 1 if the step that produced this column was accepted
+}
+NX = 28
+
+#: status codes of the state vector and their names in :class:`Realization`.
+STATUS = {1: "converged", 2: "converged", 3: "travel_limit", 4: "max_iter"}
+_STATUS_DETAIL = {
+    1: "gradient norm below grad_tol",
+    2: "change of the barrier objective below psi_tol",
+    3: "camera path reached max_travel",
+    4: "iteration cap reached",
+}
+
+# parameter vector after the 3n target coordinates
+_PAR = ("p_o", "x_o", "rho", "gain", "margin", "max_travel", "grad_tol", "psi_tol", "max_iter",
+        "grow", "shrink", "dt_max")
+_NPAR = 16
+
+#: default step control: initial Δt, growth on acceptance, shrink on rejection, Δt cap. On
+#: Olympic-like instances grow 1.2 / shrink 0.2 reaches a 3.33 cm travel limit in ~30% fewer steps
+#: than 1.5 / 0.5: the accepted Δt hovers near the stability limit set by the rotation block.
+DT0 = 0.2
+GROW = 1.2
+SHRINK = 0.2
+DT_MAX = 1e6
+#: largest chunk (steps per CasADi call); :func:`default_chunk` shortens it for many targets.
+CHUNK = 32
+_BIG = 1e300  # stands for "no travel limit" inside the graph
+_START_TOL = 1e-9  # m: below margin + this, the start is checked by RealizationSpec.check_start
+
+
+# ------------------------------------------------------------------------------------- graphs
+def _scalars(q):
+    """Name the 16 scalar parameters (after the targets): ``p_o``, ``x_o`` and the entries of _PAR."""
+    out = {"p_o": q[0:3], "x_o": q[3:6]}
+    for k, name in enumerate(_PAR[2:]):
+        out[name] = q[6 + k]
+    return out
+
+
+def _build_pieces() -> tuple[ca.Function, ca.Function]:
+    """The two target-independent SX halves of one controlled step (see :func:`_build_step`):
+
+    ``propose(s, q) -> (r_c, vec R_c, dt_eff, capped, attempt)`` and
+    ``decide(s, q, dt_eff, capped, attempt, r_c, vec R_c, psi_hat_c, psi_c, margin_c, g_c, w_c) -> s_next``,
+    where ``q`` are the 16 scalar parameters and the ``*_c`` values come from the barrier core at the
+    candidate pose.
+    """
+    s = ca.SX.sym("s", NX)
+    q = ca.SX.sym("q", _NPAR)
+    P = _scalars(q)
+    r = s[STATE["r"]]
+    R = ca.reshape(s[STATE["R"]], 3, 3)
+    dt, path, f, g_r, w, gn = (s[STATE[k]] for k in ("dt", "path", "psi_hat", "g_r", "w", "grad_norm"))
+    it, acc, status = s[STATE["iter"]], s[STATE["accepted"]], s[STATE["status"]]
+    K = P["gain"]
+
+    # 1. stop tests at the current pose
+    running = status == 0
+    conv_g = gn < P["grad_tol"]
+    hit_iter = it >= P["max_iter"]
+    remaining = P["max_travel"] - path
+    no_travel = remaining <= 0
+    attempt = ca.logic_and(running, ca.logic_not(ca.logic_or(ca.logic_or(conv_g, hit_iter), no_travel)))
+    # 2.-3. travel cap (same direction, shorter step) and the candidate of the discretized flow (20)
+    kg = K * ca.norm_2(g_r)
+    capped = kg * dt > remaining
+    dt_eff = ca.if_else(capped, remaining / ca.fmax(kg, 1e-300), dt)
+    r_c = r - dt_eff * K * g_r
+    R_c = ca.mtimes(R, sx_exp_so3(-dt_eff * w))
+    propose = ca.Function(
+        "flow_propose", [s, q], [r_c, ca.vec(R_c), dt_eff, capped, attempt],
+        ["s", "q"], ["r_c", "R_c", "dt_eff", "capped", "attempt"],
+    )
+
+    dt_eff, capped, attempt = ca.SX.sym("dt_eff"), ca.SX.sym("capped"), ca.SX.sym("attempt")
+    r_c, vR_c = ca.SX.sym("r_c", 3), ca.SX.sym("R_c", 9)
+    f_c, psi_c, m_c = ca.SX.sym("psi_hat_c"), ca.SX.sym("psi_c"), ca.SX.sym("margin_c")
+    g_c, w_c = ca.SX.sym("g_c", 3), ca.SX.sym("w_c", 3)
+    # 5. acceptance: ψ̂ decreases and the candidate is strictly inside the signed set (14)
+    dec = f - f_c
+    accept = ca.logic_and(attempt, ca.logic_and(m_c > P["margin"], dec > 0))
+    gn_c = ca.sqrt(ca.dot(g_c, g_c) + 2 * ca.dot(w_c, w_c))
+    step_len = ca.norm_2(r_c - r)
+    shrink = P["shrink"]
+    pred_next = shrink * dt_eff * (K * ca.dot(g_r, g_r) + 2 * ca.dot(w, w))  # first-order decrease
+    dt_new = ca.if_else(
+        accept,
+        ca.if_else(capped, dt, ca.fmin(P["grow"] * dt, P["dt_max"])),
+        ca.if_else(attempt, shrink * dt, dt),
+    )
+    # 6. status
+    st_attempt = ca.if_else(
+        accept,
+        ca.if_else(capped, 3, ca.if_else(dec < P["psi_tol"], 2, 0)),
+        ca.if_else(pred_next < P["psi_tol"], 2, 0),
+    )
+    st_new = ca.if_else(
+        ca.logic_not(running), status,
+        ca.if_else(conv_g, 1, ca.if_else(hit_iter, 4, ca.if_else(no_travel, 3, st_attempt))),
+    )
+
+    def pick(new, old):
+        return ca.if_else(accept, new, old)
+
+    s_new = ca.vertcat(
+        pick(r_c, r), pick(vR_c, s[STATE["R"]]), dt_new, pick(path + step_len, path),
+        pick(f_c, f), pick(psi_c, s[STATE["psi"]]), pick(m_c, s[STATE["margin"]]),
+        pick(g_c, g_r), pick(w_c, w), pick(gn_c, gn),
+        it + attempt, acc + accept, st_new, accept,
+    )
+    decide = ca.Function(
+        "flow_decide", [s, q, dt_eff, capped, attempt, r_c, vR_c, f_c, psi_c, m_c, g_c, w_c], [s_new]
+    )
+    return propose, decide
+
+
+def _build_step(cam: StereoCamera, n: int) -> tuple[ca.Function, ca.Function]:
+    """The Functions ``init(pose (12), dt0, par) -> state`` and ``step(state, par) -> state``.
+
+    ``par`` is ``[vec X (3n); p_o; x_o; rho, K, margin, max_travel, grad_tol, psi_tol, max_iter,
+    grow, shrink, dt_max]``. One ``step`` is one controlled step of the discretized flow (20):
+      1. stop tests at the current pose: gradient norm < grad_tol, steps ≥ max_iter, no travel left;
+      2. ``Δt_eff = min(Δt, remaining travel / (K |∇_r ψ̂|))`` (the travel cap; the direction is kept);
+      3. candidate ``r - Δt_eff K ∇_r ψ̂``, ``R Exp(-Δt_eff w)`` with ``∇_R ψ̂ = skew(w)`` (Rodrigues);
+      4. ψ̂, ψ, margin and the gradients at the candidate (the barrier core of
+         :func:`mnbv_opt.symbolic.barrier_graphs`, reverse-mode AD), stored in the state so the next
+         step does not recompute them;
+      5. accept iff ψ̂ decreases and every signed slack of (14) exceeds the margin; accept → the
+         candidate becomes the state, ``Δt ← min(grow Δt, Δt_max)`` (unchanged after a capped step);
+         reject → the state is kept, ``Δt ← shrink Δt``;
+      6. status: travel_limit after an accepted capped step; converged when the accepted decrease
+         or, after a rejection, the first-order decrease ``Δt (K|∇_r ψ̂|² + ‖∇_R ψ̂‖_F²)`` of the next
+         try is below psi_tol.
+    A stopped state (status ≠ 0) passes through unchanged, so a chunk may overrun the stop.
+    SX for small n (everything inlined), MX around the mapped per-target kernel for large n.
+    """
+    core = barrier_graphs(cam, n).core
+    propose, decide = _build_pieces()
+    sym = ca.SX.sym if core.is_a("SXFunction") else ca.MX.sym
+    s = sym("s", NX)
+    par = sym("par", 3 * n + _NPAR)
+    X = ca.reshape(par[: 3 * n], 3, n)
+    q = par[3 * n :]
+    p_o, x_o, rho = q[0:3], q[3:6], q[6]
+
+    pose = sym("pose", 12)
+    dt0 = sym("dt0")
+    f0, psi0, m0, g0, w0 = core(pose[:3], ca.reshape(pose[3:], 3, 3), X, p_o, x_o, rho)
+    gn0 = ca.sqrt(ca.dot(g0, g0) + 2 * ca.dot(w0, w0))
+    z = ca.DM.zeros(1)
+    init = ca.Function(
+        f"flow_init_{n}", [pose, dt0, par],
+        [ca.vertcat(pose, dt0, z, f0, psi0, m0, g0, w0, gn0, z, z, z, z)], ["pose", "dt0", "par"], ["s"],
+    )
+
+    r_c, vR_c, dt_eff, capped, attempt = propose(s, q)
+    f_c, psi_c, m_c, g_c, w_c = core(r_c, ca.reshape(vR_c, 3, 3), X, p_o, x_o, rho)
+    s_new = decide(s, q, dt_eff, capped, attempt, r_c, vR_c, f_c, psi_c, m_c, g_c, w_c)
+    step = ca.Function(f"flow_step_{n}", [s, par], [s_new], ["s", "par"], ["s_next"])
+    return init, step
+
+
+def _build_chunk(step: ca.Function, N: int, unroll: bool) -> ca.Function:
+    """``chunk(s, par) -> S`` (NX x N): N consecutive steps, column k the state after step k+1.
+
+    ``unroll``: one SX graph with the N steps inlined (fastest in CasADi's virtual machine, for
+    small n); otherwise an MX graph of N calls of ``step`` (small C code when compiled)."""
+    sym = ca.SX.sym if unroll else ca.MX.sym
+    s0 = sym("s", NX)
+    par = sym("par", step.size1_in(1))
+    s, cols = s0, []
+    for _ in range(N):  # graph construction only
+        s = step(s, par)
+        cols.append(s)
+    return ca.Function(f"flow_chunk_{step.size1_in(1)}_{N}", [s0, par], [ca.horzcat(*cols)], ["s", "par"], ["S"])
+
+
+class _Runner:
+    """The compiled chunk of one ``(camera, n, chunk)`` with its numpy arrays and CasADi buffers.
+
+    Calls go through ``Function.buffer()`` (well under a microsecond instead of ~15 µs, MODEL.md).
+    ``native``: C code compiled by :func:`mnbv_opt.compiled.compiled` (disk cache; it falls back to
+    CasADi's virtual machine without a compiler or with ``MNBV_COMPILE=0``). Not re-entrant: one
+    realization at a time per runner (the package is single-threaded).
+    """
+
+    def __init__(self, cam: StereoCamera, n: int, N: int, native: bool):
+        t0 = time.perf_counter()
+        self.n, self.N = n, N
+        init, step = _build_step(cam, n)
+        if native:
+            self.init_f = compiled(init)
+            self.chunk_f = compiled(_build_chunk(step, N, unroll=False))
+        else:
+            self.init_f = init
+            self.chunk_f = _build_chunk(step, N, unroll=step.is_a("SXFunction"))
+        self.native = not (self.chunk_f.is_a("SXFunction") or self.chunk_f.is_a("MXFunction"))
+        self.pose = np.zeros(12)
+        self.dt0 = np.zeros(1)
+        self.par = np.zeros(3 * n + _NPAR)
+        self.s = np.zeros(NX)
+        self.S = np.zeros(NX * N)
+        self._ib, self._itrig = self.init_f.buffer()
+        self._ib.set_arg(0, memoryview(self.pose))
+        self._ib.set_arg(1, memoryview(self.dt0))
+        self._ib.set_arg(2, memoryview(self.par))
+        self._ib.set_res(0, memoryview(self.s))
+        self._cb, self._ctrig = self.chunk_f.buffer()
+        self._cb.set_arg(0, memoryview(self.s))
+        self._cb.set_arg(1, memoryview(self.par))
+        self._cb.set_res(0, memoryview(self.S))
+        self.S2 = self.S.reshape(N, NX)  # row k: the state after step k+1 of a chunk
+        self.build_seconds = time.perf_counter() - t0
+        self.calls = 0
+
+
+def default_chunk(n: int) -> int:
+    """Steps per call: 32 for up to 25 targets, fewer above (``800 // n``, at least 2), so that the
+    steps run past a stop (at most chunk - 1) stay cheap when a step is expensive."""
+    return max(2, min(CHUNK, 800 // max(int(n), 1)))
+
+
+def flow_runner(cam: StereoCamera, n: int, chunk: int | None = None, native: bool | None = None) -> _Runner:
+    """The compiled flow of one camera and target count (built once, cached). ``chunk=None``:
+    :func:`default_chunk`; ``native=None``: compile to C when :func:`mnbv_opt.compiled.compile_enabled`
+    (a C compiler, ``MNBV_COMPILE`` not 0)."""
+    n = int(n)
+    return _runner(cam, n, default_chunk(n) if chunk is None else int(chunk),
+                   compile_enabled() if native is None else bool(native))
+
+
+@lru_cache(maxsize=64)
+def _runner(cam: StereoCamera, n: int, chunk: int, native: bool) -> _Runner:
+    return _Runner(cam, n, chunk, native)
+
+
+# ---------------------------------------------------------------------------------- the flow
+def realize_flow(
+    spec: RealizationSpec,
+    *,
+    max_travel: float | None = None,
+    max_iter: int = 20000,
+    grad_tol: float = 1e-10,
+    psi_tol: float = 1e-14,
+    record: bool = False,
+    dt0: float | None = None,
+    chunk: int | None = None,
+    native: bool | None = None,
+) -> Realization:
+    """Realize the view ``spec.view`` of ``spec.objective`` by the barrier gradient flow (19)-(20).
+
+    Parameters
+    ----------
+    spec : the instance; ``spec.rho`` is ρ of (19), ``spec.gain`` K of (20a), ``spec.margin`` the
+        safety margin (m) every signed slack of (14) must exceed at every accepted step.
+    max_travel : cap on the camera's path length Σ|Δr| (m); None: no cap. Used by the simulation
+        (the camera moves at most speed/fps per frame).
+    max_iter : cap on the steps attempted (accepted + rejected).
+    grad_tol : stop when ``sqrt(|∇_r ψ̂|² + ‖∇_R ψ̂‖_F²)`` falls below it.
+    psi_tol : stop when an accepted step decreases ψ̂ by less, or when after a rejection the
+        first-order decrease of the next (shrunk) step is below it.
+    record : also return the traces along the path (see ``extra``).
+    dt0 : initial flow step Δt (default :data:`DT0`); ``extra["dt"]`` is the last one, a good
+        ``dt0`` for a warm start in the next frame.
+    chunk : steps per CasADi call (default :func:`default_chunk`; the Functions are built once
+        per ``(camera, n, chunk, native)``); it does not change the result.
+    native : run compiled C code (default: when a C compiler is available, see
+        :mod:`mnbv_opt.compiled`) or CasADi's virtual machine (False); the results agree to rounding.
+
+    Returns
+    -------
+    :class:`Realization` with ``method="barrier"`` and status ``"converged"``, ``"travel_limit"``
+    or ``"max_iter"``; ``success`` is True when the pose is feasible (always, by construction:
+    the start is checked and every accepted step keeps every target in view). ``extra`` holds
+    ``path_length``, ``grad_norm``, ``dt``, ``accepted``, ``rejected``, ``stop`` (why it stopped),
+    ``build_seconds`` (0 when the graphs were cached) and, with ``record=True``, per accepted step
+    (index 0 is the start) ``trace_psi_hat``, ``trace_psi``, ``trace_margin``, ``trace_path``
+    (k+1,), ``trace_position`` (k+1, 3) and ``trace_rotation`` (k+1, 3, 3).
+
+    Raises
+    ------
+    InputError : a target outside the field of view at the start (the error of
+        ``spec.check_start()``, which names the target), or a bad option.
+    """
+    t_start = time.perf_counter()
+    if max_travel is None:
+        travel = _BIG
+    else:
+        travel = float(max_travel)
+        if not (travel >= 0 and math.isfinite(travel)):
+            raise InputError(f"max_travel must be a finite number >= 0 m, got {max_travel}")
+    try:
+        ok_iter = int(max_iter) == max_iter and max_iter >= 0
+    except (TypeError, ValueError, OverflowError):
+        ok_iter = False
+    if not ok_iter:
+        raise InputError(f"max_iter must be a non-negative integer, got {max_iter}")
+    for name, v in (("grad_tol", grad_tol), ("psi_tol", psi_tol)):
+        if not (v >= 0 and math.isfinite(v)):
+            raise InputError(f"{name} must be a finite number >= 0, got {v}")
+    dt_init = DT0 if dt0 is None else float(dt0)
+    if not (dt_init > 0 and math.isfinite(dt_init)):
+        raise InputError(f"dt0 must be positive, got {dt0}")
+
+    n = spec.n
+    if chunk is not None and (int(chunk) != chunk or chunk < 1):
+        raise InputError(f"chunk must be a positive integer, got {chunk}")
+    run = flow_runner(spec.camera, n, None if chunk is None else int(chunk), native)
+    built = run.calls == 0
+    run.calls += 1
+
+    par = run.par
+    par[: 3 * n] = spec.targets.ravel()
+    par[3 * n : 3 * n + 3] = spec.view
+    par[3 * n + 3 : 3 * n + 6] = spec.objective
+    par[3 * n + 6 :] = (spec.rho, spec.gain, spec.margin, travel, grad_tol, psi_tol, max_iter,
+                        GROW, SHRINK, DT_MAX)
+    run.pose[:3] = spec.position
+    run.pose[3:] = spec.rotation.ravel(order="F")
+    run.dt0[0] = dt_init
+    run._itrig()
+    s, S, trig = run.s, run.S2, run._ctrig
+    # The start test of (14). The init graph has just computed the smallest signed slack at the
+    # start; spec.check_start() (numpy, ~40 µs) is consulted whenever that is not clearly above the
+    # safety margin, so its InputError naming the target is raised exactly when it would have been.
+    if not s[STATE["margin"]] > spec.margin + _START_TOL:
+        spec.check_start()
+    i_status, i_acc = STATE["status"], STATE["last_accepted"]
+
+    traces = [s.copy()[None, :]] if record else None
+    while s[i_status] == 0:
+        trig()
+        if record:
+            traces.append(S[S[:, i_acc] == 1].copy())
+        s[:] = S[-1]
+    code = int(s[i_status])
+    seconds = time.perf_counter() - t_start
+
+    R = s[STATE["R"]].reshape(3, 3, order="F").copy()
+    psi, psi_hat, margin = float(s[STATE["psi"]]), float(s[STATE["psi_hat"]]), float(s[STATE["margin"]])
+    feasible = bool(margin > spec.margin and math.isfinite(psi_hat))
+    accepted, iters = int(s[STATE["accepted"]]), int(s[STATE["iter"]])
+    extra = {
+        "path_length": float(s[STATE["path"]]),
+        "grad_norm": float(s[STATE["grad_norm"]]),
+        "dt": float(s[STATE["dt"]]),
+        "accepted": accepted,
+        "rejected": iters - accepted,
+        "stop": _STATUS_DETAIL[code],
+        "build_seconds": run.build_seconds if built else 0.0,
+    }
+    if record:
+        T = np.vstack(traces)
+        extra.update(
+            trace_psi_hat=T[:, STATE["psi_hat"]].copy(),
+            trace_psi=T[:, STATE["psi"]].copy(),
+            trace_margin=T[:, STATE["margin"]].copy(),
+            trace_path=T[:, STATE["path"]].copy(),
+            trace_position=T[:, STATE["r"]].copy(),
+            trace_rotation=T[:, STATE["R"]].reshape(-1, 3, 3).transpose(0, 2, 1).copy(),
+        )
+    return Realization(
+        method="barrier",
+        status=STATUS[code],
+        success=feasible,
+        position=s[STATE["r"]].copy(),
+        rotation=R,
+        psi=psi,
+        psi_hat=psi_hat,
+        min_fov_margin=margin,
+        iterations=iters,
+        seconds=seconds,
+        message=f"barrier flow: {_STATUS_DETAIL[code]} after {iters} steps ({accepted} accepted)"
+        + ("" if feasible else "; the pose is NOT feasible"),
+        extra=extra,
+    )
+
+
+# ------------------------------------------------------------------------------ the gradients
+def barrier_gradient_analytic(spec: RealizationSpec, r, R) -> tuple[np.ndarray, np.ndarray]:
+    """The gradients of ψ̂ (19) at pose (r, R) by the paper's closed forms (21)-(25), in numpy.
+
+    (21): ``∇_r ψ = 2 (R p_o - x̂_o + r)``, ``∇_R ψ = u p_oᵀ - p_o uᵀ`` with ``u = Rᵀ (r - x̂_o)``.
+    (23)-(24): for target i with relative position ``q = Rᵀ (x̂_i - r)`` = (x, y, z),
+    ``∇_r q_k = -R e_k`` and ``∇_R q_k = ½ [q e_kᵀ - e_k qᵀ]``.
+    (22), the chain rule for ``1/φ``: ``∂(1/φ)/∂q = -∂φ/∂q / φ²`` with φ of (17), so
+    ``a = ∂/∂q Σⱼ 1/φⱼ = (2x/φ1², 2y/φ2², -(w hx/f)/φ1² - (w hy/f)/φ2² - 2z/φ3²)``,
+    ``hx = (wz - bf)/(2f)``, ``hy = wz/(2f)``; then ``∇_r = -R a`` and ``∇_R = ½ (q aᵀ - a qᵀ)``.
+    Summed with weight ρ/n (19). Returns ``(∇_r ψ̂ (3,), ∇_R ψ̂ (3x3 skew))`` with
+    ``d/dε ψ̂(r, R Exp(εΩ)) = tr(∇_R ψ̂ᵀ Ω)``. Only meaningful inside the field of view.
+    """
+    r = np.asarray(r, float)
+    R = np.asarray(R, float)
+    cam = spec.camera
+    w, b, f = cam.width, cam.baseline, cam.focal
+    p_o, x_o = spec.view, spec.objective
+    e = R @ p_o - x_o + r
+    u = R.T @ (r - x_o)
+    g_r = 2 * e
+    g_R = np.outer(u, p_o) - np.outer(p_o, u)
+    Q = (spec.targets - r) @ R  # rows q_i = Rᵀ (x̂_i - r)
+    x, y, z = Q.T
+    hx = (w * z - b * f) / (2 * f)
+    hy = w * z / (2 * f)
+    phi1, phi2, phi3 = hx**2 - x**2, hy**2 - y**2, z**2 - (b * f / w) ** 2
+    A = np.column_stack([
+        2 * x / phi1**2,
+        2 * y / phi2**2,
+        -(w * hx / f) / phi1**2 - (w * hy / f) / phi2**2 - 2 * z / phi3**2,
+    ])
+    c = spec.rho / spec.n
+    g_r = g_r - c * (R @ A.sum(axis=0))
+    M = Q.T @ A  # Σ q aᵀ
+    g_R = g_R + c * 0.5 * (M - M.T)
+    return g_r, g_R
+
+
+def barrier_gradient_ad(spec: RealizationSpec, r, R) -> tuple[np.ndarray, np.ndarray]:
+    """The same gradients as :func:`barrier_gradient_analytic`, by automatic differentiation of
+    the CasADi graph of (19) (:func:`mnbv_opt.symbolic.barrier_graphs`): the Euclidean gradient
+    ``G = ∂ψ̂/∂R`` projected to ``(RᵀG - GᵀR)/2``."""
+    g = barrier_graphs(spec.camera, spec.n)
+    _, g_r, g_R = g.gradient(r, R, spec.targets.T, spec.view, spec.objective, spec.rho)
+    return np.array(g_r).ravel(), np.array(g_R)
+
+
+def barrier_value(spec: RealizationSpec, r, R) -> tuple[float, float, float]:
+    """``(ψ, ψ̂, margin)`` at pose (r, R) from the CasADi graph (margin: smallest signed slack of (14),
+    metres; ψ̂ is the formula (19) even where margin ≤ 0, unlike :func:`mnbv_opt.realization.evaluate`)."""
+    g = barrier_graphs(spec.camera, spec.n)
+    psi, psi_hat, m = g.value(r, R, spec.targets.T, spec.view, spec.objective, spec.rho)
+    return float(psi), float(psi_hat), float(m)
+
+
+__all__ = [
+    "realize_flow",
+    "barrier_gradient_analytic",
+    "barrier_gradient_ad",
+    "barrier_value",
+    "flow_runner",
+    "default_chunk",
+    "STATE",
+]

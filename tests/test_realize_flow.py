@@ -1,0 +1,363 @@
+"""The barrier gradient flow (19)-(25): gradients, SO(3) integration, step control, statuses."""
+
+import numpy as np
+import pytest
+
+from mnbv_opt import InputError, paper_camera
+from mnbv_opt.compiled import compile_enabled
+from mnbv_opt.io import look_at_rotation
+from mnbv_opt.realization import RealizationSpec, evaluate
+from mnbv_opt.realize_flow import (
+    barrier_gradient_ad,
+    barrier_gradient_analytic,
+    barrier_value,
+    flow_runner,
+    realize_flow,
+)
+from mnbv_opt.symbolic import BARRIER_INLINE_MAX_N, exp_so3
+
+CAM = paper_camera()
+HALF = np.tan(np.radians(35.0))  # tan of half the field of view
+
+
+# ------------------------------------------------------------------------------------ instances
+def scene(seed, n=5, spread=0.6):
+    """Camera at r0 looking at the origin; n targets at depths 1.5-3 m, within ``spread`` of the
+    half field of view, returned with their relative positions."""
+    rng = np.random.default_rng(seed)
+    r0 = np.array([0.2, -2.5, 0.3]) + rng.normal(scale=0.1, size=3)
+    R0 = look_at_rotation(r0, np.zeros(3))
+    z = rng.uniform(1.5, 3.0, n)
+    P = np.column_stack([rng.uniform(-1, 1, n) * spread * HALF * z, rng.uniform(-1, 1, n) * spread * HALF * z, z])
+    return r0, R0, r0 + P @ R0.T, P
+
+
+def realizable(seed, rho=1e-4, toward=0.03):
+    """Objective = target 0, view = its current relative position moved ``toward`` m toward the
+    camera (like a relative next best view): realizable with every target well inside the view."""
+    r0, R0, X, P = scene(seed)
+    view = P[0] - toward * P[0] / np.linalg.norm(P[0])
+    return RealizationSpec(CAM, r0, R0, X, X[0], view, rho=rho)
+
+
+def binding(seed, rho=1e-2):
+    """Objective = a target with four more on a ring of radius ~0.9 m around it (in the plane facing
+    the camera, 2.5 m away), wanted 30 cm in front of the camera. From 30 cm the ring points lie more
+    than 67° off any direction out of the plane, outside every 70° view: the field of view binds
+    for every orientation."""
+    rng = np.random.default_rng(seed)
+    r0 = np.array([0.2, -2.5, 0.3]) + rng.normal(scale=0.1, size=3)
+    R0 = look_at_rotation(r0, np.zeros(3))
+    ang = np.linspace(0, 2 * np.pi, 4, endpoint=False) + rng.uniform(0, np.pi / 2)
+    rad = rng.uniform(0.8, 1.0, 4)
+    P = np.vstack([[0.0, 0.0, 2.5], np.column_stack([rad * np.cos(ang), rad * np.sin(ang), 2.5 + rng.normal(scale=0.1, size=4)])])
+    X = r0 + P @ R0.T
+    return RealizationSpec(CAM, r0, R0, X, X[0], np.array([0.1, 0.05, 0.3]), rho=rho)
+
+
+def centroid_spec(seed, n=5, rho=1e-2):
+    """Objective = the centroid of the targets, view = its relative position 5 cm closer."""
+    r0, R0, X, P = scene(seed, n)
+    c = P.mean(axis=0)
+    return RealizationSpec(CAM, r0, R0, X, X.mean(axis=0), c - 0.05 * c / np.linalg.norm(c), rho=rho)
+
+
+def random_pose_spec(rng, n):
+    """A generic instance at a random interior pose (for the gradient checks)."""
+    r0, R0, X, _ = scene(int(rng.integers(1 << 30)), n)
+    dr = rng.normal(scale=0.05, size=3)
+    R = R0 @ exp_so3(rng.normal(scale=0.05, size=3))
+    return RealizationSpec(CAM, r0 + dr, R, X, X[-1], np.array([0.1, -0.05, 1.8]), rho=1e-2)
+
+
+def random_skew(rng):
+    w = rng.normal(size=3)
+    return np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+
+
+def psi_hat_np(spec, r, R):
+    return evaluate(spec, r, R)[1]
+
+
+# ------------------------------------------------------------------------------------ gradients
+@pytest.mark.parametrize("n", [1, 5, BARRIER_INLINE_MAX_N + 6])
+def test_analytic_gradient_matches_ad(n):
+    rng = np.random.default_rng(100 + n)
+    for _ in range(4):
+        spec = random_pose_spec(rng, n)
+        r, R = spec.position, spec.rotation
+        ga_r, ga_R = barrier_gradient_analytic(spec, r, R)
+        gd_r, gd_R = barrier_gradient_ad(spec, r, R)
+        scale = np.abs(ga_r).max() + np.abs(ga_R).max()
+        assert np.abs(ga_r - gd_r).max() < 1e-11 * scale
+        assert np.abs(ga_R - gd_R).max() < 1e-11 * scale
+        assert np.abs(ga_R + ga_R.T).max() < 1e-14 * scale  # skew-symmetric
+        # the flow's own core (inlined SX for small n, mapped kernel above) gives the same numbers
+        from mnbv_opt.symbolic import barrier_graphs
+
+        out = barrier_graphs(CAM, n).core(r, R, spec.targets.T, spec.view, spec.objective, spec.rho)
+        psi, psi_hat, margin = evaluate(spec, r, R)
+        assert float(out[0]) == pytest.approx(psi_hat, rel=1e-13)
+        assert float(out[1]) == pytest.approx(psi, rel=1e-13)
+        assert float(out[2]) == pytest.approx(margin, rel=1e-13)
+        assert np.abs(np.array(out[3]).ravel() - ga_r).max() < 1e-11 * scale
+        w = np.array(out[4]).ravel()
+        assert np.abs(np.array([ga_R[2, 1], ga_R[0, 2], ga_R[1, 0]]) - w).max() < 1e-11 * scale
+
+
+def test_batched_barrier_equals_the_loop_builder():
+    """The matrix-built (19) of the flow equals :func:`mnbv_opt.symbolic.sx_barrier` (a loop)."""
+    import casadi as ca
+
+    from mnbv_opt.symbolic import sx_barrier, sx_barrier_batch
+
+    n = 7
+    r, R, X = ca.SX.sym("r", 3), ca.SX.sym("R", 3, 3), ca.SX.sym("X", 3, n)
+    F = ca.Function("F", [r, R, X], [sx_barrier(CAM, r, R, X, 1e-2) - sx_barrier_batch(CAM, r, R, X, 1e-2),
+                                     sx_barrier(CAM, r, R, X, 1e-2)])
+    spec = random_pose_spec(np.random.default_rng(3), n)
+    diff, val = F(spec.position, spec.rotation, spec.targets.T)
+    assert float(val) > 0 and abs(float(diff)) < 1e-15 * float(val)
+
+
+def test_position_gradient_matches_central_differences():
+    rng = np.random.default_rng(7)
+    h = 1e-6
+    for _ in range(5):
+        spec = random_pose_spec(rng, 5)
+        r, R = spec.position, spec.rotation
+        g_r, _ = barrier_gradient_analytic(spec, r, R)
+        fd = np.array([(psi_hat_np(spec, r + h * e, R) - psi_hat_np(spec, r - h * e, R)) / (2 * h) for e in np.eye(3)])
+        assert np.abs(fd - g_r).max() < 1e-6 * np.abs(g_r).max()
+
+
+def test_rotation_gradient_is_the_directional_derivative_along_R_exp():
+    """d/dε ψ̂(r, R Exp(εΩ)) at ε = 0 equals tr(∇_R ψ̂ᵀ Ω) for skew Ω (the convention of (21)-(25))."""
+    rng = np.random.default_rng(8)
+    eps = 1e-6
+    for _ in range(5):
+        spec = random_pose_spec(rng, 5)
+        r, R = spec.position, spec.rotation
+        _, g_R = barrier_gradient_analytic(spec, r, R)
+        for _ in range(3):
+            Om = random_skew(rng)
+            w = np.array([Om[2, 1], Om[0, 2], Om[1, 0]])
+            fd = (psi_hat_np(spec, r, R @ exp_so3(eps * w)) - psi_hat_np(spec, r, R @ exp_so3(-eps * w))) / (2 * eps)
+            exact = np.trace(g_R.T @ Om)
+            assert fd == pytest.approx(exact, rel=1e-6, abs=1e-9 * np.abs(g_R).max())
+
+
+def test_barrier_value_matches_numpy_and_is_blind_behind_the_camera():
+    spec = realizable(3)
+    psi, psi_hat, margin = barrier_value(spec, spec.position, spec.rotation)
+    assert (psi, psi_hat, margin) == pytest.approx(evaluate(spec, spec.position, spec.rotation), rel=1e-13)
+    # turn the camera around: every target behind it, margin < 0, yet the formula (19) stays finite
+    R_back = spec.rotation @ exp_so3([0.0, np.pi, 0.0])
+    psi_b, psi_hat_b, margin_b = barrier_value(spec, spec.position, R_back)
+    assert margin_b < 0 and np.isfinite(psi_hat_b) and psi_hat_b > 0
+    assert evaluate(spec, spec.position, R_back)[1] == np.inf
+
+
+# ------------------------------------------------------------------------------------ the flow
+def test_rotation_stays_orthonormal_after_thousands_of_steps():
+    spec = centroid_spec(11)
+    res = realize_flow(spec, max_iter=6000, psi_tol=0.0, grad_tol=0.0, record=True)
+    assert res.status == "max_iter" and res.iterations == 6000
+    assert res.extra["accepted"] > 2000
+    Rs = res.extra["trace_rotation"]
+    err = np.linalg.norm(np.swapaxes(Rs, 1, 2) @ Rs - np.eye(3), axis=(1, 2))
+    assert err.max() < 1e-10
+    assert np.abs(np.linalg.det(Rs) - 1).max() < 1e-12
+    assert np.linalg.norm(res.rotation.T @ res.rotation - np.eye(3)) < 1e-10
+    # the pose moved: this is not a flow that sat still
+    assert np.linalg.norm(res.rotation - spec.rotation) > 1e-2
+
+
+def _check_path(spec, res):
+    """The recorded path: every pose strictly inside the (margin-shrunk) signed set (14), checked
+    independently in numpy, and ψ̂ strictly decreasing."""
+    ps, Rs = res.extra["trace_position"], res.extra["trace_rotation"]
+    assert len(ps) == res.extra["accepted"] + 1
+    assert np.allclose(ps[0], spec.position) and np.allclose(Rs[0], spec.rotation)
+    for r, R in zip(ps, Rs, strict=True):
+        rel = spec.relative_targets(r, R)
+        assert rel[:, 2].min() > 0  # in front of the camera
+        assert CAM.fov_slacks(rel).min() > spec.margin
+    ph = res.extra["trace_psi_hat"]
+    assert np.all(np.diff(ph) < 0)
+    # the traced values are the model's values at the traced poses
+    for k in np.linspace(0, len(ps) - 1, 7).astype(int):
+        psi, psi_hat, margin = evaluate(spec, ps[k], Rs[k])
+        assert ph[k] == pytest.approx(psi_hat, rel=1e-12)
+        assert res.extra["trace_psi"][k] == pytest.approx(psi, rel=1e-9, abs=1e-18)
+        assert res.extra["trace_margin"][k] == pytest.approx(margin, rel=1e-12)
+    # the path length is the sum of the recorded steps
+    assert res.extra["path_length"] == pytest.approx(np.linalg.norm(np.diff(ps, axis=0), axis=1).sum(), rel=1e-12)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_realizable_view_is_realized(seed):
+    spec = realizable(seed)
+    assert evaluate(spec, spec.position, spec.rotation)[0] > 5e-4  # the start is 3 cm off
+    res = realize_flow(spec, max_iter=3000, record=True)
+    assert res.method == "barrier" and res.success
+    assert res.status in ("converged", "max_iter")
+    assert res.psi < 1e-6
+    assert res.min_fov_margin > 0.2  # every target well in view
+    psi, psi_hat, margin = evaluate(spec, res.position, res.rotation)
+    assert res.psi == pytest.approx(psi, rel=1e-9, abs=1e-18)
+    assert res.psi_hat == pytest.approx(psi_hat, rel=1e-12)
+    assert res.min_fov_margin == pytest.approx(margin, rel=1e-12)
+    assert res.extra["grad_norm"] >= 0 and res.extra["path_length"] > 0.02
+    _check_path(spec, res)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_fov_binding_view_stays_feasible(seed):
+    spec = binding(seed)
+    # the instance binds: placing the objective exactly at the view (r = x̂_o - R p_o) loses a target
+    # for the start orientation and for 300 random orientations
+    rng = np.random.default_rng(seed)
+    for k in range(301):
+        R = spec.rotation if k == 0 else spec.rotation @ exp_so3(rng.normal(scale=1.5, size=3))
+        r = spec.objective - R @ spec.view
+        assert CAM.fov_slacks(spec.relative_targets(r, R)).min() < 0
+    res = realize_flow(spec, max_iter=3000, record=True)
+    assert res.success
+    assert res.min_fov_margin > 0
+    assert res.psi > 1e-3  # the view is not reached, every target stays in view
+    assert res.psi < 0.5 * evaluate(spec, spec.position, spec.rotation)[0]  # but it got closer
+    _check_path(spec, res)
+
+
+def test_binding_with_safety_margin():
+    base = binding(0)
+    m = 0.05
+    spec = RealizationSpec(CAM, base.position, base.rotation, base.targets, base.objective, base.view, rho=base.rho,
+                           margin=m)
+    res = realize_flow(spec, max_iter=2000, record=True)
+    assert res.success and res.min_fov_margin > m
+    _check_path(spec, res)
+
+
+def mirrored_case():
+    """The objective on the optical axis 5 m ahead is wanted at 1.5 m; two more targets sit 2.5 m
+    ahead, 20 cm off the axis. The position gradient 2(R p_o - x̂_o + r) is 7 m long along the axis;
+    one Euler step with K Δt = 0.5 realizes ψ = 0 exactly, moving the camera 3.5 m forward, past
+    the two nearer targets into the mirrored region behind the camera."""
+    r0 = np.array([0.0, 0.0, 0.0])
+    R0 = look_at_rotation(r0, [0.0, 3.0, 0.0])
+    P = np.array([[0.0, 0.0, 5.0], [0.2, 0.0, 2.5], [-0.2, 0.0, 2.5]])
+    X = r0 + P @ R0.T
+    return RealizationSpec(CAM, r0, R0, X, X[0], np.array([0.0, 0.0, 1.5]), rho=1e-2, gain=0.1)
+
+
+def euler_step(spec, r, R, dt):
+    """Plain explicit Euler of (20) with a fixed step and no control (for comparison)."""
+    g_r, g_R = barrier_gradient_analytic(spec, r, R)
+    w = np.array([g_R[2, 1], g_R[0, 2], g_R[1, 0]])
+    return r - dt * spec.gain * g_r, R @ exp_so3(-dt * w)
+
+
+def test_fixed_step_jumps_behind_the_camera_but_the_flow_does_not():
+    spec = mirrored_case()
+    dt = 5.0
+    r1, R1 = euler_step(spec, spec.position, spec.rotation, dt)
+    rel = spec.relative_targets(r1, R1)
+    assert np.all(CAM.fov_margins(rel) > 0)  # the squared φ of (17) all say "in view" ...
+    assert np.all(rel[1:, 2] < 0)  # ... but the two nearer targets are behind the camera
+    assert CAM.fov_slacks(rel).min() < 0
+    # and the formula (19) is much lower there: a test on ψ̂ and φ > 0 alone would accept the jump
+    assert barrier_value(spec, r1, R1)[1] < 0.1 * barrier_value(spec, spec.position, spec.rotation)[1]
+
+    res = realize_flow(spec, dt0=dt, max_iter=3000, record=True)
+    assert res.success and res.min_fov_margin > 0
+    assert res.extra["rejected"] >= 1  # the first try (the jump) was refused
+    _check_path(spec, res)
+    assert res.psi < 0.5 * evaluate(spec, spec.position, spec.rotation)[0]
+
+
+def test_travel_limit():
+    spec = realizable(4)
+    for limit in (0.005, 0.0333):
+        res = realize_flow(spec, max_travel=limit, record=True)
+        assert res.status == "travel_limit" and res.success
+        assert res.extra["path_length"] <= limit + 1e-12
+        assert res.extra["path_length"] == pytest.approx(limit, abs=1e-12)
+        assert np.linalg.norm(res.position - spec.position) <= limit + 1e-12
+        assert np.all(res.extra["trace_path"] <= limit + 1e-12)
+        _check_path(spec, res)
+    # without the cap the same flow goes further
+    free = realize_flow(spec, max_iter=2000)
+    assert free.extra["path_length"] > 0.0333
+    # zero travel: nothing moves
+    res0 = realize_flow(spec, max_travel=0.0)
+    assert res0.status == "travel_limit" and np.array_equal(res0.position, spec.position)
+
+
+def test_statuses_and_extra():
+    spec = centroid_spec(5)
+    res = realize_flow(spec, max_iter=50)
+    assert res.status == "max_iter" and res.iterations == 50 and res.success
+    assert res.extra["accepted"] + res.extra["rejected"] == 50
+    for key in ("path_length", "grad_norm", "dt", "accepted", "rejected", "stop"):
+        assert key in res.extra
+    assert "trace_psi_hat" not in res.extra
+    loose = realize_flow(spec, psi_tol=1e-7)
+    assert loose.status == "converged" and loose.iterations < 20000
+    assert "psi_tol" in loose.extra["stop"] or "barrier objective" in loose.extra["stop"]
+    big = realize_flow(spec, grad_tol=1e3)
+    assert big.status == "converged" and big.iterations == 0 and "gradient" in big.extra["stop"]
+    assert np.array_equal(big.position, spec.position)
+    d = res.to_dict()
+    assert d["status"] == "max_iter" and len(d["rotation"]) == 3
+
+
+def test_warm_dt_and_chunk_size_do_not_change_the_path():
+    spec = realizable(6)
+    a = realize_flow(spec, max_iter=700)
+    b = realize_flow(spec, max_iter=700, chunk=8)
+    assert a.iterations == b.iterations == 700
+    assert np.allclose(a.position, b.position, atol=1e-14, rtol=0)
+    c = realize_flow(spec, max_iter=700, dt0=a.extra["dt"])
+    assert c.success and c.psi_hat <= evaluate(spec, spec.position, spec.rotation)[1]
+
+
+@pytest.mark.skipif(not compile_enabled(), reason="no C compiler: only the virtual machine path exists")
+def test_native_and_virtual_machine_agree():
+    spec = binding(2)
+    a = realize_flow(spec, max_iter=1000, native=True)
+    b = realize_flow(spec, max_iter=1000, native=False)
+    assert flow_runner(CAM, 5, 32, True).native and not flow_runner(CAM, 5, 32, False).native
+    assert a.iterations == b.iterations
+    assert np.abs(a.position - b.position).max() < 1e-10
+    assert np.abs(a.rotation - b.rotation).max() < 1e-10
+
+
+def test_many_targets_use_the_mapped_kernel():
+    n = 60
+    spec = centroid_spec(21, n=n)
+    res = realize_flow(spec, max_iter=300, record=True)
+    assert res.success and res.iterations == 300
+    _check_path(spec, res)
+
+
+def test_infeasible_start_raises_naming_the_target():
+    r0, R0, X, P = scene(9)
+    X = X.copy()
+    X[2] = r0 - 1.0 * R0[:, 2]  # one metre behind the camera
+    spec = RealizationSpec(CAM, r0, R0, X, X[0], P[0] * 0.98)
+    with pytest.raises(InputError, match="target 2"):
+        realize_flow(spec)
+    # a target inside the view but closer to its edge than the safety margin is refused too
+    X2 = r0 + np.array([[0.0, 0.0, 2.0], [0.68, 0.0, 1.0]]) @ R0.T
+    spec2 = RealizationSpec(CAM, r0, R0, X2, X2[0], np.array([0, 0, 1.9]), margin=0.05)
+    with pytest.raises(InputError, match="target 1"):
+        realize_flow(spec2)
+
+
+@pytest.mark.parametrize("bad", [{"max_travel": -1.0}, {"max_travel": float("nan")}, {"max_iter": -3},
+                                 {"max_iter": float("inf")}, {"dt0": 0.0}, {"grad_tol": -1.0}, {"chunk": 0}])
+def test_bad_options(bad):
+    with pytest.raises(InputError):
+        realize_flow(realizable(0), **bad)
