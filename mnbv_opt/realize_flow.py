@@ -31,7 +31,10 @@ stability limit (~0.05-0.1) and a 3.33 cm travel limit takes ~250-400 steps. ψ 
 within a few hundred steps, but the floor is not 0: at the minimum of ψ̂, ``∇_r ψ = -∇_r(barrier)``,
 so ``|R p_o - x̂_o + r| ≈ (ρ/2n) |Σᵢ R aᵢ|`` (cm-level for targets at 1.5-3 m with ρ = 1e-2). The
 minimizer of ψ̂ along ψ's family of minimizers is often metres away (the barrier prefers other
-orientations), so without a travel limit the flow usually ends at ``max_iter``, still drifting.
+orientations), so after ψ has settled the flow keeps drifting slowly: without a travel limit it
+usually ends at ``max_iter``, and with one it spends most of its steps using up the budget in
+that drift (the bundled Olympic instance: ψ < 1e-6 m² after ~150 steps, the 3.33 cm budget used
+up after ~6000). ``view_tol`` stops it when the view is realized.
 """
 
 from __future__ import annotations
@@ -70,18 +73,19 @@ STATE = {
 NX = 28
 
 #: status codes of the state vector and their names in :class:`Realization`.
-STATUS = {1: "converged", 2: "converged", 3: "travel_limit", 4: "max_iter"}
+STATUS = {1: "converged", 2: "converged", 3: "travel_limit", 4: "max_iter", 5: "converged"}
 _STATUS_DETAIL = {
     1: "gradient norm below grad_tol",
     2: "change of the barrier objective below psi_tol",
     3: "camera path reached max_travel",
     4: "iteration cap reached",
+    5: "psi below view_tol (view realized)",
 }
 
 # parameter vector after the 3n target coordinates
 _PAR = ("p_o", "x_o", "rho", "gain", "margin", "max_travel", "grad_tol", "psi_tol", "max_iter",
-        "grow", "shrink", "dt_max")
-_NPAR = 16
+        "grow", "shrink", "dt_max", "view_tol")
+_NPAR = 17
 
 #: default step control: initial Δt, growth on acceptance, shrink on rejection, Δt cap. On
 #: Olympic-like instances grow 1.2 / shrink 0.2 reaches a 3.33 cm travel limit in ~30% fewer steps
@@ -98,7 +102,7 @@ _START_TOL = 1e-9  # m: below margin + this, the start is checked by Realization
 
 # ------------------------------------------------------------------------------------- graphs
 def _scalars(q):
-    """Name the 16 scalar parameters (after the targets): ``p_o``, ``x_o`` and the entries of _PAR."""
+    """Name the 17 scalar parameters (after the targets): ``p_o``, ``x_o`` and the entries of _PAR."""
     out = {"p_o": q[0:3], "x_o": q[3:6]}
     for k, name in enumerate(_PAR[2:]):
         out[name] = q[6 + k]
@@ -110,7 +114,7 @@ def _build_pieces() -> tuple[ca.Function, ca.Function]:
 
     ``propose(s, q) -> (r_c, vec R_c, dt_eff, capped, attempt)`` and
     ``decide(s, q, dt_eff, capped, attempt, r_c, vec R_c, psi_hat_c, psi_c, margin_c, g_c, w_c) -> s_next``,
-    where ``q`` are the 16 scalar parameters and the ``*_c`` values come from the barrier core at the
+    where ``q`` are the 17 scalar parameters and the ``*_c`` values come from the barrier core at the
     candidate pose.
     """
     s = ca.SX.sym("s", NX)
@@ -125,10 +129,12 @@ def _build_pieces() -> tuple[ca.Function, ca.Function]:
     # 1. stop tests at the current pose
     running = status == 0
     conv_g = gn < P["grad_tol"]
+    realized = s[STATE["psi"]] < P["view_tol"]
     hit_iter = it >= P["max_iter"]
     remaining = P["max_travel"] - path
     no_travel = remaining <= 0
-    attempt = ca.logic_and(running, ca.logic_not(ca.logic_or(ca.logic_or(conv_g, hit_iter), no_travel)))
+    stop_now = ca.logic_or(ca.logic_or(conv_g, realized), ca.logic_or(hit_iter, no_travel))
+    attempt = ca.logic_and(running, ca.logic_not(stop_now))
     # 2.-3. travel cap (same direction, shorter step) and the candidate of the discretized flow (20)
     kg = K * ca.norm_2(g_r)
     capped = kg * dt > remaining
@@ -164,7 +170,7 @@ def _build_pieces() -> tuple[ca.Function, ca.Function]:
     )
     st_new = ca.if_else(
         ca.logic_not(running), status,
-        ca.if_else(conv_g, 1, ca.if_else(hit_iter, 4, ca.if_else(no_travel, 3, st_attempt))),
+        ca.if_else(conv_g, 1, ca.if_else(realized, 5, ca.if_else(hit_iter, 4, ca.if_else(no_travel, 3, st_attempt)))),
     )
 
     def pick(new, old):
@@ -186,8 +192,9 @@ def _build_step(cam: StereoCamera, n: int) -> tuple[ca.Function, ca.Function]:
     """The Functions ``init(pose (12), dt0, par) -> state`` and ``step(state, par) -> state``.
 
     ``par`` is ``[vec X (3n); p_o; x_o; rho, K, margin, max_travel, grad_tol, psi_tol, max_iter,
-    grow, shrink, dt_max]``. One ``step`` is one controlled step of the discretized flow (20):
-      1. stop tests at the current pose: gradient norm < grad_tol, steps ≥ max_iter, no travel left;
+    grow, shrink, dt_max, view_tol]``. One ``step`` is one controlled step of the discretized flow (20):
+      1. stop tests at the current pose: gradient norm < grad_tol, ψ < view_tol, steps ≥ max_iter,
+         no travel left;
       2. ``Δt_eff = min(Δt, remaining travel / (K |∇_r ψ̂|))`` (the travel cap; the direction is kept);
       3. candidate ``r - Δt_eff K ∇_r ψ̂``, ``R Exp(-Δt_eff w)`` with ``∇_R ψ̂ = skew(w)`` (Rodrigues);
       4. ψ̂, ψ, margin and the gradients at the candidate (the barrier core of
@@ -311,6 +318,7 @@ def realize_flow(
     grad_tol: float = 1e-10,
     psi_tol: float = 1e-14,
     record: bool = False,
+    view_tol: float = 0.0,
     dt0: float | None = None,
     chunk: int | None = None,
     native: bool | None = None,
@@ -328,6 +336,10 @@ def realize_flow(
     psi_tol : stop when an accepted step decreases ψ̂ by less, or when after a rejection the
         first-order decrease of the next (shrunk) step is below it.
     record : also return the traces along the path (see ``extra``).
+    view_tol : stop ("converged") once ψ (13) is below this (m²): the view is realized, as in
+        the paper's "move until it is realized or the maximum distance is reached". 0 (default):
+        off. Without it the flow keeps descending ψ̂ after ψ has settled, drifting along ψ's family
+        of minimizers, until max_travel or max_iter (see the module notes).
     dt0 : initial flow step Δt (default :data:`DT0`); ``extra["dt"]`` is the last one, a good
         ``dt0`` for a warm start in the next frame.
     chunk : steps per CasADi call (default :func:`default_chunk`; the Functions are built once
@@ -363,7 +375,7 @@ def realize_flow(
         ok_iter = False
     if not ok_iter:
         raise InputError(f"max_iter must be a non-negative integer, got {max_iter}")
-    for name, v in (("grad_tol", grad_tol), ("psi_tol", psi_tol)):
+    for name, v in (("grad_tol", grad_tol), ("psi_tol", psi_tol), ("view_tol", view_tol)):
         if not (v >= 0 and math.isfinite(v)):
             raise InputError(f"{name} must be a finite number >= 0, got {v}")
     dt_init = DT0 if dt0 is None else float(dt0)
@@ -382,7 +394,7 @@ def realize_flow(
     par[3 * n : 3 * n + 3] = spec.view
     par[3 * n + 3 : 3 * n + 6] = spec.objective
     par[3 * n + 6 :] = (spec.rho, spec.gain, spec.margin, travel, grad_tol, psi_tol, max_iter,
-                        GROW, SHRINK, DT_MAX)
+                        GROW, SHRINK, DT_MAX, view_tol)
     run.pose[:3] = spec.position
     run.pose[3:] = spec.rotation.ravel(order="F")
     run.dt0[0] = dt_init

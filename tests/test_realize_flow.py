@@ -313,6 +313,25 @@ def test_statuses_and_extra():
     assert d["status"] == "max_iter" and len(d["rotation"]) == 3
 
 
+def test_view_tol_stops_when_the_view_is_realized():
+    spec = realizable(4)
+    full = realize_flow(spec, max_travel=0.0333, record=True)
+    tp = full.extra["trace_psi"]
+    k = int(np.argmax(tp < 1e-6))  # first accepted step with ψ < 1e-6 on the same path
+    assert 0 < k < len(tp) - 1
+    res = realize_flow(spec, max_travel=0.0333, view_tol=1e-6)
+    assert res.status == "converged" and "view" in res.extra["stop"] and res.success
+    assert res.psi < 1e-6
+    assert res.extra["accepted"] == k  # stopped right there, before the budget was used up
+    assert np.allclose(res.position, full.extra["trace_position"][k], atol=1e-15, rtol=0)
+    assert res.extra["path_length"] < full.extra["path_length"]
+    # a view realized at the start: no step at all
+    same = RealizationSpec(CAM, spec.position, spec.rotation, spec.targets, spec.objective,
+                           spec.relative_targets()[0], rho=spec.rho)
+    res0 = realize_flow(same, view_tol=1e-12)
+    assert res0.status == "converged" and res0.iterations == 0
+
+
 def test_warm_dt_and_chunk_size_do_not_change_the_path():
     spec = realizable(6)
     a = realize_flow(spec, max_iter=700)
@@ -357,7 +376,8 @@ def test_infeasible_start_raises_naming_the_target():
 
 
 @pytest.mark.parametrize("bad", [{"max_travel": -1.0}, {"max_travel": float("nan")}, {"max_iter": -3},
-                                 {"max_iter": float("inf")}, {"dt0": 0.0}, {"grad_tol": -1.0}, {"chunk": 0}])
+                                 {"max_iter": float("inf")}, {"dt0": 0.0}, {"grad_tol": -1.0}, {"chunk": 0},
+                                 {"view_tol": -1.0}])
 def test_bad_options(bad):
     with pytest.raises(InputError):
         realize_flow(realizable(0), **bad)
