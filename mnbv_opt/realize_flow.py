@@ -40,6 +40,7 @@ up after ~6000). ``view_tol`` stops it when the view is realized.
 from __future__ import annotations
 
 import math
+import threading
 import time
 from functools import lru_cache
 
@@ -198,8 +199,8 @@ def _build_step(cam: StereoCamera, n: int) -> tuple[ca.Function, ca.Function]:
       2. ``Δt_eff = min(Δt, remaining travel / (K |∇_r ψ̂|))`` (the travel cap; the direction is kept);
       3. candidate ``r - Δt_eff K ∇_r ψ̂``, ``R Exp(-Δt_eff w)`` with ``∇_R ψ̂ = skew(w)`` (Rodrigues);
       4. ψ̂, ψ, margin and the gradients at the candidate (the barrier core of
-         :func:`mnbv_opt.symbolic.barrier_graphs`, reverse-mode AD), stored in the state so the next
-         step does not recompute them;
+         :func:`mnbv_opt.symbolic.barrier_graphs`: the closed forms (21)-(25), checked against AD in
+         the tests), stored in the state so the next step does not recompute them;
       5. accept iff ψ̂ decreases and every signed slack of (14) exceeds the margin; accept → the
          candidate becomes the state, ``Δt ← min(grow Δt, Δt_max)`` (unchanged after a capped step);
          reject → the state is kept, ``Δt ← shrink Δt``;
@@ -256,7 +257,7 @@ class _Runner:
     Calls go through ``Function.buffer()`` (well under a microsecond instead of ~15 µs, MODEL.md).
     ``native``: C code compiled by :func:`mnbv_opt.compiled.compiled` (disk cache; it falls back to
     CasADi's virtual machine without a compiler or with ``MNBV_COMPILE=0``). Not re-entrant: one
-    realization at a time per runner (the package is single-threaded).
+    realization at a time per runner (``lock`` serializes callers from several threads).
     """
 
     def __init__(self, cam: StereoCamera, n: int, N: int, native: bool):
@@ -287,6 +288,7 @@ class _Runner:
         self.S2 = self.S.reshape(N, NX)  # row k: the state after step k+1 of a chunk
         self.build_seconds = time.perf_counter() - t0
         self.calls = 0
+        self.lock = threading.Lock()
 
 
 def default_chunk(n: int) -> int:
@@ -386,33 +388,35 @@ def realize_flow(
     if chunk is not None and (int(chunk) != chunk or chunk < 1):
         raise InputError(f"chunk must be a positive integer, got {chunk}")
     run = flow_runner(spec.camera, n, None if chunk is None else int(chunk), native)
-    built = run.calls == 0
-    run.calls += 1
+    with run.lock:
+        built = run.calls == 0
+        run.calls += 1
 
-    par = run.par
-    par[: 3 * n] = spec.targets.ravel()
-    par[3 * n : 3 * n + 3] = spec.view
-    par[3 * n + 3 : 3 * n + 6] = spec.objective
-    par[3 * n + 6 :] = (spec.rho, spec.gain, spec.margin, travel, grad_tol, psi_tol, max_iter,
-                        GROW, SHRINK, DT_MAX, view_tol)
-    run.pose[:3] = spec.position
-    run.pose[3:] = spec.rotation.ravel(order="F")
-    run.dt0[0] = dt_init
-    run._itrig()
-    s, S, trig = run.s, run.S2, run._ctrig
-    # The start test of (14). The init graph has just computed the smallest signed slack at the
-    # start; spec.check_start() (numpy, ~40 µs) is consulted whenever that is not clearly above the
-    # safety margin, so its InputError naming the target is raised exactly when it would have been.
-    if not s[STATE["margin"]] > spec.margin + _START_TOL:
-        spec.check_start()
-    i_status, i_acc = STATE["status"], STATE["last_accepted"]
+        par = run.par
+        par[: 3 * n] = spec.targets.ravel()
+        par[3 * n : 3 * n + 3] = spec.view
+        par[3 * n + 3 : 3 * n + 6] = spec.objective
+        par[3 * n + 6 :] = (spec.rho, spec.gain, spec.margin, travel, grad_tol, psi_tol, max_iter,
+                            GROW, SHRINK, DT_MAX, view_tol)
+        run.pose[:3] = spec.position
+        run.pose[3:] = spec.rotation.ravel(order="F")
+        run.dt0[0] = dt_init
+        run._itrig()
+        s, S, trig = run.s, run.S2, run._ctrig
+        # The start test of (14). The init graph has just computed the smallest signed slack at the
+        # start; spec.check_start() (numpy, ~40 µs) is consulted whenever that is not clearly above the
+        # safety margin, so its InputError naming the target is raised exactly when it would have been.
+        if not s[STATE["margin"]] > spec.margin + _START_TOL:
+            spec.check_start()
+        i_status, i_acc = STATE["status"], STATE["last_accepted"]
 
-    traces = [s.copy()[None, :]] if record else None
-    while s[i_status] == 0:
-        trig()
-        if record:
-            traces.append(S[S[:, i_acc] == 1].copy())
-        s[:] = S[-1]
+        traces = [s.copy()[None, :]] if record else None
+        while s[i_status] == 0:
+            trig()
+            if record:
+                traces.append(S[S[:, i_acc] == 1].copy())
+            s[:] = S[-1]
+        s = s.copy()
     code = int(s[i_status])
     seconds = time.perf_counter() - t_start
 
