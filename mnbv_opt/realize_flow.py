@@ -40,6 +40,7 @@ up after ~6000). ``view_tol`` stops it when the view is realized.
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 from functools import lru_cache
@@ -286,6 +287,9 @@ class _Runner:
         self._cb.set_arg(1, memoryview(self.par))
         self._cb.set_res(0, memoryview(self.S))
         self.S2 = self.S.reshape(N, NX)  # row k: the state after step k+1 of a chunk
+        self.targets_view = self.par[: 3 * n].reshape(n, 3)  # row i: target i (= vec of X, 3 x n)
+        self.rotation_view = self.pose[3:].reshape(3, 3).T  # R, stored column-major
+        self.scalars = memoryview(self.par)[3 * n :]  # p_o, x_o and the scalars of _PAR
         self.build_seconds = time.perf_counter() - t0
         self.calls = 0
         self.lock = threading.Lock()
@@ -301,9 +305,32 @@ def flow_runner(cam: StereoCamera, n: int, chunk: int | None = None, native: boo
     """The compiled flow of one camera and target count (built once, cached). ``chunk=None``:
     :func:`default_chunk`; ``native=None``: compile to C when :func:`mnbv_opt.compiled.compile_enabled`
     (a C compiler, ``MNBV_COMPILE`` not 0)."""
+    if chunk is None and native is None:
+        last = _LAST[0]
+        if last is not None and last[0] is cam and last[1] == n:  # the usual case: same as last time
+            return last[2]
     n = int(n)
-    return _runner(cam, n, default_chunk(n) if chunk is None else int(chunk),
-                   compile_enabled() if native is None else bool(native))
+    run = _runner(cam, n, default_chunk(n) if chunk is None else int(chunk),
+                  _native_default() if native is None else bool(native))
+    if chunk is None and native is None:
+        _LAST[0] = (cam, n, run)
+    return run
+
+
+_LAST: list = [None]  # (camera, n, runner) of the last default request
+
+
+_NATIVE: dict = {}
+
+
+def _native_default() -> bool:
+    """:func:`mnbv_opt.compiled.compile_enabled`, memoized per value of the environment variables
+    it reads (it searches PATH for a compiler, ~1 ms, too slow to repeat per realization)."""
+    key = (os.environ.get("MNBV_COMPILE", "1"), os.environ.get("CC"))
+    v = _NATIVE.get(key)
+    if v is None:
+        v = _NATIVE[key] = compile_enabled()
+    return v
 
 
 @lru_cache(maxsize=64)
@@ -392,14 +419,14 @@ def realize_flow(
         built = run.calls == 0
         run.calls += 1
 
-        par = run.par
-        par[: 3 * n] = spec.targets.ravel()
-        par[3 * n : 3 * n + 3] = spec.view
-        par[3 * n + 3 : 3 * n + 6] = spec.objective
-        par[3 * n + 6 :] = (spec.rho, spec.gain, spec.margin, travel, grad_tol, psi_tol, max_iter,
-                            GROW, SHRINK, DT_MAX, view_tol)
+        np.copyto(run.targets_view, spec.targets)
+        q = run.scalars
+        v, o = spec.view, spec.objective
+        q[0], q[1], q[2], q[3], q[4], q[5] = float(v[0]), float(v[1]), float(v[2]), float(o[0]), float(o[1]), float(o[2])
+        q[6], q[7], q[8], q[9], q[10] = spec.rho, spec.gain, spec.margin, travel, float(grad_tol)
+        q[11], q[12], q[13], q[14], q[15], q[16] = float(psi_tol), float(max_iter), GROW, SHRINK, DT_MAX, float(view_tol)
         run.pose[:3] = spec.position
-        run.pose[3:] = spec.rotation.ravel(order="F")
+        np.copyto(run.rotation_view, spec.rotation)
         run.dt0[0] = dt_init
         run._itrig()
         s, S, trig = run.s, run.S2, run._ctrig
