@@ -1,0 +1,214 @@
+"""Peers for the benchmarks: what a researcher would write by hand in NumPy/SciPy.
+
+These are plain-Python implementations of the same formulas and the same step control as the
+package's compiled hot path; :mod:`mnbv_opt.bench` times them side by side, and the tests check
+that they reach the same answers (an independent computation of the same method).
+
+- :func:`numpy_next_best_view`: Proposition 3.1's gradient with the closed-form ∂Σ/∂p, RK4 on the
+  arclength flow with the same step doubling as :class:`mnbv_opt.relative.NBVPlanner`;
+- :func:`numpy_realize_flow`: the paper's analytic gradients (21)-(25), ``scipy.linalg.expm`` for
+  the rotation, and the step control of :func:`mnbv_opt.realize_flow.realize_flow` (accept iff ψ̂
+  decreases and every signed slack of (14) exceeds the margin; grow/shrink Δt; travel cap);
+- :func:`pymanopt_realize`: pymanopt's steepest descent on ψ̂ over
+  ``Product([Euclidean(3), SpecialOrthogonalGroup(3)])`` (optional: needs ``pymanopt``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from scipy.linalg import expm
+
+from mnbv_opt import realize_flow as rf
+from mnbv_opt.camera import StereoCamera
+from mnbv_opt.realization import Realization, RealizationSpec
+from mnbv_opt.relative import GRAD_RTOL, NBVResult, sigma_and_derivatives
+
+
+# ----------------------------------------------------------------------------- next best view
+def _h_and_grad(camera: StereoCamera, A: np.ndarray, p: np.ndarray):
+    S, dS = sigma_and_derivatives(camera, p)
+    Si = np.linalg.inv(S)
+    Xi = np.linalg.inv(np.linalg.inv(A) + Si)
+    G = Si @ Xi @ Xi @ Si
+    return float(np.trace(Xi)), np.array([np.sum(G * dSj.T) for dSj in dS])
+
+
+def _rk4_path(camera, A, p0, L, steps, eps):
+    def rhs(p):
+        _, g = _h_and_grad(camera, A, p)
+        gn = float(np.linalg.norm(g))
+        return -g / (gn + eps), gn / (gn + eps)
+
+    ds = L / steps
+    p, length = p0.copy(), 0.0
+    for _ in range(steps):
+        k1, l1 = rhs(p)
+        k2, l2 = rhs(p + ds / 2 * k1)
+        k3, l3 = rhs(p + ds / 2 * k2)
+        k4, l4 = rhs(p + ds * k3)
+        p = p + ds / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        length += ds / 6 * (l1 + 2 * l2 + 2 * l3 + l4)
+    return p, length
+
+
+def numpy_next_best_view(camera: StereoCamera, A_rel, p0, L: float, tol: float = 1e-9, max_steps: int = 1024) -> NBVResult:
+    """The trace criterion's next best view in NumPy (camera-frame prior ``A_rel``)."""
+    A_rel = np.asarray(A_rel, float)
+    p0 = np.asarray(p0, float)
+    h0, g0 = _h_and_grad(camera, A_rel, p0)
+    gn = float(np.linalg.norm(g0))
+    eps = GRAD_RTOL * abs(h0)
+    if gn <= eps or L == 0:
+        return NBVResult(p0.copy(), p0.copy(), h0, h0, 0.0, 0, gn, 0.0, "trace")
+    steps = 4
+    prev, _ = _rk4_path(camera, A_rel, p0, L, steps, eps)
+    while True:
+        steps *= 2
+        cur, length = _rk4_path(camera, A_rel, p0, L, steps, eps)
+        err = float(np.linalg.norm(cur - prev)) / 15.0
+        if err <= tol or steps >= max_steps:
+            break
+        prev = cur
+    h_end, _ = _h_and_grad(camera, A_rel, cur)
+    return NBVResult(cur, p0.copy(), h0, h_end, min(length, L), steps, gn, err, "trace")
+
+
+# ------------------------------------------------------------------------------ barrier flow
+def _barrier_state(spec: RealizationSpec, r, R):
+    """ψ̂, ψ, the smallest signed slack and the analytic gradients at (r, R)."""
+    e = R @ spec.view - spec.objective + r
+    psi = float(e @ e)
+    Q = (spec.targets - r) @ R
+    margin = float(spec.camera.fov_slacks(Q).min())
+    phi = spec.camera.fov_margins(Q)
+    psi_hat = psi + spec.rho / spec.n * float(np.sum(1.0 / phi))
+    g_r, g_R = rf.barrier_gradient_analytic(spec, r, R)
+    return psi_hat, psi, margin, g_r, g_R
+
+
+def numpy_realize_flow(
+    spec: RealizationSpec,
+    *,
+    max_travel: float | None = None,
+    max_iter: int = 20000,
+    grad_tol: float = 1e-10,
+    psi_tol: float = 1e-14,
+    view_tol: float = 0.0,
+    dt0: float | None = None,
+) -> Realization:
+    """The barrier flow (20) step by step in NumPy/SciPy with the step control of the compiled flow."""
+    t0 = time.perf_counter()
+    spec.check_start()
+    K = spec.gain
+    travel = math.inf if max_travel is None else float(max_travel)
+    r, R = spec.position.copy(), spec.rotation.copy()
+    dt = rf.DT0 if dt0 is None else float(dt0)
+    f, psi, margin, g_r, g_R = _barrier_state(spec, r, R)
+    path, it, acc, status = 0.0, 0, 0, ""
+    while True:
+        gn = math.sqrt(g_r @ g_r + np.sum(g_R * g_R))
+        if gn < grad_tol or psi < view_tol:
+            status = "converged"
+            break
+        if it >= max_iter:
+            status = "max_iter"
+            break
+        remaining = travel - path
+        if remaining <= 0:
+            status = "travel_limit"
+            break
+        kg = K * float(np.linalg.norm(g_r))
+        capped = kg * dt > remaining
+        dt_eff = remaining / max(kg, 1e-300) if capped else dt
+        r_c = r - dt_eff * K * g_r
+        R_c = R @ expm(-dt_eff * g_R)
+        it += 1
+        f_c, psi_c, m_c, g_rc, g_Rc = _barrier_state(spec, r_c, R_c)
+        dec = f - f_c
+        if m_c > spec.margin and dec > 0:
+            acc += 1
+            path += float(np.linalg.norm(r_c - r))
+            r, R, f, psi, margin, g_r, g_R = r_c, R_c, f_c, psi_c, m_c, g_rc, g_Rc
+            if capped:
+                status = "travel_limit"
+                break
+            dt = min(rf.GROW * dt, rf.DT_MAX)
+            if dec < psi_tol:
+                status = "converged"
+                break
+        else:
+            pred_next = rf.SHRINK * dt_eff * (K * float(g_r @ g_r) + float(np.sum(g_R * g_R)))
+            dt = rf.SHRINK * dt
+            if pred_next < psi_tol:
+                status = "converged"
+                break
+    return Realization(
+        method="numpy-flow", status=status, success=margin > spec.margin, position=r, rotation=R,
+        psi=psi, psi_hat=f, min_fov_margin=margin, iterations=it, seconds=time.perf_counter() - t0,
+        extra={"path_length": path, "accepted": acc},
+    )
+
+
+# ------------------------------------------------------------------------------------ pymanopt
+def pymanopt_realize(spec: RealizationSpec, *, max_iterations: int = 2000, min_gradient_norm: float = 1e-10):
+    """Steepest descent on ψ̂ (19) over R³ × SO(3) with pymanopt (None when pymanopt is missing).
+
+    The cost is +inf outside the signed field-of-view set (14), which pymanopt's backtracking line
+    search treats as a failed trial; the Euclidean gradient of ψ̂ w.r.t. the entries of R is
+    ``2 e p_oᵀ + (ρ/n) Σᵢ (x̂ᵢ - r) aᵢᵀ`` with ``aᵢ = ∂(Σⱼ 1/φᵢⱼ)/∂qᵢ`` (the chain rule (22))."""
+    try:
+        import pymanopt
+        from pymanopt.manifolds import Euclidean, Product, SpecialOrthogonalGroup
+        from pymanopt.optimizers import SteepestDescent
+    except ImportError:
+        return None
+    cam = spec.camera
+    w, b, f = cam.width, cam.baseline, cam.focal
+    manifold = Product([Euclidean(3), SpecialOrthogonalGroup(3)])
+    c = spec.rho / spec.n
+
+    def parts(r, R):
+        e = R @ spec.view - spec.objective + r
+        Q = (spec.targets - r) @ R
+        x, y, z = Q.T
+        hx, hy = (w * z - b * f) / (2 * f), w * z / (2 * f)
+        phi1, phi2, phi3 = hx**2 - x**2, hy**2 - y**2, z**2 - (b * f / w) ** 2
+        return e, Q, x, y, z, hx, hy, phi1, phi2, phi3
+
+    @pymanopt.function.numpy(manifold)
+    def cost(r, R):
+        e, Q, *_ = parts(r, R)
+        if cam.fov_slacks(Q).min() <= spec.margin:
+            return np.inf
+        phi = cam.fov_margins(Q)
+        return float(e @ e) + c * float(np.sum(1.0 / phi))
+
+    @pymanopt.function.numpy(manifold)
+    def egrad(r, R):
+        e, Q, x, y, z, hx, hy, phi1, phi2, phi3 = parts(r, R)
+        A = np.column_stack([
+            2 * x / phi1**2,
+            2 * y / phi2**2,
+            -(w * hx / f) / phi1**2 - (w * hy / f) / phi2**2 - 2 * z / phi3**2,
+        ])
+        g_r = 2 * e - c * (R @ A.sum(axis=0))
+        g_R = 2 * np.outer(e, spec.view) + c * (spec.targets - r).T @ A
+        return g_r, g_R
+
+    t0 = time.perf_counter()
+    spec.check_start()
+    problem = pymanopt.Problem(manifold, cost, euclidean_gradient=egrad)
+    opt = SteepestDescent(max_iterations=max_iterations, min_gradient_norm=min_gradient_norm, verbosity=0)
+    res = opt.run(problem, initial_point=[spec.position.copy(), spec.rotation.copy()])
+    r, R = res.point
+    _, Q, *_ = parts(r, R)
+    e = R @ spec.view - spec.objective + r
+    margin = float(cam.fov_slacks(Q).min())
+    return Realization(
+        method="pymanopt", status=str(res.stopping_criterion), success=margin > spec.margin,
+        position=np.asarray(r), rotation=np.asarray(R), psi=float(e @ e), psi_hat=float(res.cost),
+        min_fov_margin=margin, iterations=int(res.iterations), seconds=time.perf_counter() - t0,
+    )
