@@ -16,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
+import signal
 import subprocess
 import tempfile
 import threading
@@ -25,6 +26,10 @@ import casadi as ca
 import numpy as np
 
 _LOCK = threading.Lock()
+#: generated C code above this size is not compiled (the virtual machine runs it instead)
+MAX_CODE_BYTES = 4_000_000
+#: seconds before a compilation is abandoned (its whole process group is killed)
+COMPILE_TIMEOUT = 120
 _MEMO: dict[str, ca.Function] = {}
 _FAILED: set[str] = set()
 
@@ -68,16 +73,25 @@ def compiled(F: ca.Function) -> ca.Function:
         if key in _FAILED:
             return F
         lib = cache_dir() / f"{name}_{key}.so"
+        failed_marker = lib.with_suffix(".failed")
+        if failed_marker.exists():  # an earlier process could not compile this code: do not retry
+            _FAILED.add(key)
+            return F
         if not lib.exists():
-            src = cache_dir() / f"{name}_{key}.c"
+            if len(code) > MAX_CODE_BYTES:  # gcc's time and memory grow fast with huge functions
+                _FAILED.add(key)
+                return F
+            src = cache_dir() / f"{name}_{key}.{os.getpid()}.c"
             src.write_bytes(code)
             tmp_lib = lib.with_suffix(f".{os.getpid()}.tmp.so")
             cmd = [_compiler(), "-O2", "-fPIC", "-shared", "-o", str(tmp_lib), str(src), "-lm"]
             try:
-                subprocess.run(cmd, check=True, capture_output=True, timeout=300)
+                _run_compiler(cmd)
                 os.replace(tmp_lib, lib)  # atomic: concurrent workers never load a half-written file
             except (OSError, subprocess.SubprocessError):
                 _FAILED.add(key)
+                failed_marker.touch()
+                tmp_lib.unlink(missing_ok=True)
                 return F
             finally:
                 src.unlink(missing_ok=True)
@@ -88,6 +102,20 @@ def compiled(F: ca.Function) -> ca.Function:
             return F
         _MEMO[key] = G
         return G
+
+
+def _run_compiler(cmd: list[str]) -> None:
+    """Run the compiler in its own process group; on a timeout kill the whole group (the driver
+    and its cc1 child) so that no orphaned compiler keeps running."""
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        _, err = proc.communicate(timeout=COMPILE_TIMEOUT)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
+        raise
+    if proc.returncode != 0:
+        raise subprocess.CalledProcessError(proc.returncode, cmd, stderr=err)
 
 
 class Buffered:

@@ -54,7 +54,7 @@ def _rk4_path(camera, A, p0, L, steps, eps):
     return p, length
 
 
-def numpy_next_best_view(camera: StereoCamera, A_rel, p0, L: float, tol: float = 1e-9, max_steps: int = 1024) -> NBVResult:
+def numpy_next_best_view(camera: StereoCamera, A_rel, p0, L: float, tol: float = 1e-7, max_steps: int = 4096) -> NBVResult:
     """The trace criterion's next best view in NumPy (camera-frame prior ``A_rel``)."""
     A_rel = np.asarray(A_rel, float)
     p0 = np.asarray(p0, float)
@@ -63,15 +63,17 @@ def numpy_next_best_view(camera: StereoCamera, A_rel, p0, L: float, tol: float =
     eps = GRAD_RTOL * abs(h0)
     if gn <= eps or L == 0:
         return NBVResult(p0.copy(), p0.copy(), h0, h0, 0.0, 0, gn, 0.0, "trace")
-    steps = 4
-    prev, _ = _rk4_path(camera, A_rel, p0, L, steps, eps)
-    while True:
-        steps *= 2
-        cur, length = _rk4_path(camera, A_rel, p0, L, steps, eps)
-        err = float(np.linalg.norm(cur - prev)) / 15.0
-        if err <= tol or steps >= max_steps:
-            break
-        prev = cur
+    # the same step control as NBVPlanner.solve: N = 4 and 8, then the count the N⁻⁴ model asks for
+    steps = 8
+    prev, _ = _rk4_path(camera, A_rel, p0, L, 4, eps)
+    cur, length = _rk4_path(camera, A_rel, p0, L, 8, eps)
+    err = float(np.linalg.norm(cur - prev)) / 15.0
+    while err > tol and steps < max_steps:
+        want = steps * (err / tol) ** 0.25 * 1.2
+        new = min(max_steps, max(2 * steps, 1 << math.ceil(math.log2(want))))
+        nxt, length = _rk4_path(camera, A_rel, p0, L, new, eps)
+        err = float(np.linalg.norm(nxt - cur)) / ((new / steps) ** 4 - 1.0)
+        cur, steps = nxt, new
     h_end, _ = _h_and_grad(camera, A_rel, cur)
     return NBVResult(cur, p0.copy(), h0, h_end, min(length, L), steps, gn, err, "trace")
 

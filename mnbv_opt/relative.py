@@ -4,8 +4,10 @@
 relative position p. :func:`next_best_view` integrates the gradient flow (11) from the objective's
 current relative position along its path until the path length reaches the travel limit (or the
 gradient vanishes). The path is parametrized by arclength, ``dp/ds = -∇h/‖∇h‖`` — the same curve as
-``ṗ = -∇h`` traversed at unit speed — and integrated by RK4 inside one CasADi Function, with global
-step doubling (Richardson) until the endpoint is accurate to ``tol``.
+``ṗ = -∇h`` traversed at unit speed — and integrated by RK4 with N and 2N steps in one compiled
+CasADi Function; where the Richardson estimate of the endpoint's error exceeds ``tol`` the step
+count grows (to what the N⁻⁴ error model asks for) until it does not. Where the prior is long and
+thin (a range-elongated covariance) the path bends sharply at first and needs a few hundred steps.
 
 :func:`h_gradient_analytic` is Proposition 3.1 written out in numpy with the closed-form derivative
 of Σ(p); it is independent of CasADi's automatic differentiation and the tests compare the two.
@@ -129,8 +131,8 @@ def next_best_view(
     R=None,
     max_travel: float = 1.0 / 30.0,
     criterion: str = "trace",
-    tol: float = 1e-9,
-    max_steps: int = 1024,
+    tol: float = 1e-7,
+    max_steps: int = 4096,
 ) -> NBVResult:
     """Integrate the gradient flow (11) of h from ``p_start`` along a path of length ``max_travel``.
 
@@ -142,7 +144,8 @@ def next_best_view(
     R : the camera rotation at the last observation (Σ is rotated by it); identity if None.
     max_travel : the path-length budget (m), e.g. camera speed / frame rate.
     criterion : ``"trace"`` (the paper's), ``"det"`` or ``"max_eig"``.
-    tol : accuracy of the endpoint (m), by RK4 step doubling.
+    tol : accuracy of the endpoint (m, default 0.1 µm), by the Richardson error estimate of RK4
+        with a growing number of steps.
 
     The path stops early where the gradient vanishes (``‖∇h‖ <= GRAD_RTOL · h(p_start)`` per metre), so
     ``‖p_o - p_start‖ <= path_length <= max_travel`` and ``value_after <= value_before``.
@@ -157,6 +160,8 @@ def next_best_view(
 
 #: RK4 steps of the first, fused step-doubling pair (N and 2N in one call)
 PAIR_STEPS = 4
+#: RK4 steps per call of the refinement (step counts beyond the pair are multiples of it)
+CHUNK_STEPS = 16
 
 
 class NBVPlanner:
@@ -171,9 +176,25 @@ class NBVPlanner:
         self.criterion = criterion
         self.graphs = camera_graphs(camera)
         self._pair = Buffered(compiled(self.graphs.nbv_pair(criterion, PAIR_STEPS)))
-        self._refine: dict[int, object] = {}
+        self._chunk = None
 
-    def solve(self, p0: np.ndarray, A: np.ndarray, L: float, tol: float = 1e-9, max_steps: int = 1024) -> NBVResult:
+    def _integrate(self, p0, A, L, eps, steps):
+        """``steps`` RK4 steps (a multiple of :data:`CHUNK_STEPS`) by repeated calls of the compiled chunk."""
+        if self._chunk is None:
+            self._chunk = Buffered(compiled(self.graphs.nbv_rk4_chunk(self.criterion, CHUNK_STEPS)))
+        b = self._chunk
+        y, args = b.res[0], b.args
+        args[0][:3] = p0
+        args[0][3] = 0.0
+        args[1][:] = A.ravel(order="F")
+        args[2][0] = L / steps
+        args[3][0] = eps
+        for _ in range(steps // CHUNK_STEPS):
+            b()
+            args[0][:] = y
+        return y[:3].copy(), float(y[3])
+
+    def solve(self, p0: np.ndarray, A: np.ndarray, L: float, tol: float = 1e-7, max_steps: int = 4096) -> NBVResult:
         args = self._pair.args
         args[0][:] = p0
         args[1][:] = A.ravel(order="F")
@@ -186,18 +207,20 @@ class NBVPlanner:
         if gnorm <= GRAD_RTOL * abs(h0) or L == 0:
             return NBVResult(p0.copy(), p0.copy(), h0, h0, 0.0, 0, gnorm, 0.0, self.criterion)
         steps = 2 * PAIR_STEPS
+        # Richardson estimate of the error of the 2N-step endpoint (RK4: error ∝ N⁻⁴)
         err = float(np.linalg.norm(pb - pa)) / 15.0
-        p_end, length, h_end = pb.copy(), float(lb[0]), float(hb[0])
-        prev = p_end
+        p_end, length = pb.copy(), float(lb[0])
+        h_end = float(hb[0])
         while err > tol and steps < max_steps:
-            steps *= 2
-            F = self._refine.get(steps)
-            if F is None:
-                F = self._refine[steps] = compiled(self.graphs.nbv_rk4(self.criterion, steps))
-            out = F(p0, A, L, GRAD_RTOL * abs(h0))
-            p_end, length, h_end = np.array(out[0]).ravel(), float(out[1]), float(out[2])
-            err = float(np.linalg.norm(p_end - prev)) / 15.0
-            prev = p_end
+            # jump to the step count the error model asks for (a power of two, at least 2x)
+            want = steps * (err / tol) ** 0.25 * 1.2
+            new = min(max_steps, max(2 * steps, 1 << math.ceil(math.log2(want))))
+            p_new, length = self._integrate(p0, A, L, GRAD_RTOL * abs(h0), new)
+            err = float(np.linalg.norm(p_new - p_end)) / ((new / steps) ** 4 - 1.0)
+            p_end, steps = p_new, new
+            h_end = None
+        if h_end is None:
+            h_end = float(self.graphs.h[self.criterion](p_end, A))
         length = min(length, L)
         if not (np.all(np.isfinite(p_end)) and p_end[2] > 0 and h_end <= h0):
             raise SolverError(

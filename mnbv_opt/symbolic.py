@@ -226,13 +226,31 @@ class CameraGraphs:
         ``dp/dτ = -∇h / (‖∇h‖ + eps)`` over ``τ ∈ [0, L]``, with the path length integrated alongside.
 
         With ``eps`` far below ‖∇h‖ this is the gradient flow (11) parametrized by arclength; where
-        the gradient vanishes the speed drops to zero and the path stops.
+        the gradient vanishes the speed drops to zero and the path stops. The steps are unrolled in
+        one SX graph: meant for a few steps (the reference path of the tests); the planner's
+        refinement repeats the compiled :meth:`nbv_rk4_chunk` instead.
         """
         key = ("rk4", criterion, steps)
         F = self._rk4.get(key)
         if F is None:
             args, _, integrate = self._flow_expr(criterion)
             F = ca.Function(f"nbv_rk4_{criterion}_{steps}", list(args), list(integrate(steps)))
+            self._rk4[key] = F
+        return F
+
+    def nbv_rk4_chunk(self, criterion: str, steps: int) -> ca.Function:
+        """``steps`` RK4 steps of the arclength flow on the augmented state ``y = (p, length)``:
+        ``chunk(y (4), A, ds, eps) -> y_next``, the step ``ds`` given (small: compile it once and
+        call it repeatedly for long integrations)."""
+        key = ("chunk", criterion, steps)
+        F = self._rk4.get(key)
+        if F is None:
+            (p, A, L, eps), _, integrate = self._flow_expr(criterion)
+            ell = ca.SX.sym("ell")
+            p1, l1, _ = integrate(steps)
+            ds = ca.SX.sym("ds")
+            outs = ca.substitute([ca.vertcat(p1, ell + l1)], [L], [ds * steps])
+            F = ca.Function(f"nbv_rk4_chunk_{criterion}_{steps}", [ca.vertcat(p, ell), A, ds, eps], outs)
             self._rk4[key] = F
         return F
 
