@@ -103,7 +103,7 @@ class TargetFilters:
         """``H U Hᵀ``, (n, 3, 3)."""
         return self.P[:, :3, :3]
 
-    def copy(self) -> "TargetFilters":
+    def copy(self) -> TargetFilters:
         return TargetFilters(self.x.copy(), self.P.copy())
 
 

@@ -96,11 +96,11 @@ class Table:
             raise InputError(f"{self.where}: '{key}' has a non-finite entry")
         return arr
 
-    def table(self, key: str, default=...) -> "Table":
+    def table(self, key: str, default=...) -> Table:
         v = self.raw(key, default)
         return Table({} if v is None else v, f"{self.where} [{key}]")
 
-    def tables(self, key: str) -> list["Table"]:
+    def tables(self, key: str) -> list[Table]:
         v = self.raw(key, [])
         if not isinstance(v, list):
             raise InputError(f"{self.where}: '{key}' must be an array of tables ([[{key}]])")

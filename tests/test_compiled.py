@@ -19,7 +19,7 @@ def test_compiled_matches_virtual_machine(cam, rng):
         assert G is not F and G.name() == F.name()
     for _ in range(5):
         args = _args(rng)
-        for a, b in zip(F(*args), G(*args)):
+        for a, b in zip(F(*args), G(*args), strict=True):
             np.testing.assert_allclose(np.array(b), np.array(a), rtol=1e-13, atol=1e-18)
 
 

@@ -1,6 +1,5 @@
 """Every notebook runs top to bottom with small parameters (MNBV_NOTEBOOK_QUICK=1); a failing cell fails."""
 
-import os
 from pathlib import Path
 
 import pytest

@@ -79,8 +79,9 @@ def test_next_best_view_near_best_in_travel_ball(cam, criterion):
         d0 = dirs[np.argmin(vals)]
         ang0 = [np.arccos(np.clip(d0[2], -1, 1)), np.arctan2(d0[1], d0[0])]
 
-        def on_sphere(a):
-            return float(hfun(p + L * np.array([np.sin(a[0]) * np.cos(a[1]), np.sin(a[0]) * np.sin(a[1]), np.cos(a[0])]), Arel))
+        def on_sphere(a, p=p, L=L, Arel=Arel):
+            d = np.array([np.sin(a[0]) * np.cos(a[1]), np.sin(a[0]) * np.sin(a[1]), np.cos(a[0])])
+            return float(hfun(p + L * d, Arel))
 
         best = minimize(on_sphere, ang0, method="Nelder-Mead", options=dict(xatol=1e-10, fatol=1e-16)).fun
         best = min(best, vals.min())
