@@ -27,9 +27,10 @@ in :data:`STATE`; a stopped state passes through the remaining steps of its chun
 
 Behaviour worth knowing (Olympic-like instances, paper's ρ = 1e-2, K = 0.1): the rotation block is
 much stiffer than the translation block (K = 0.1), so the accepted Δt hovers near the explicit
-stability limit (~0.05-0.1) and a 3.33 cm travel limit takes ~250-400 steps. ψ drops to its floor
-within a few hundred steps, but the floor is not 0: at the minimum of ψ̂, ``∇_r ψ = -∇_r(barrier)``,
-so ``|R p_o - x̂_o + r| ≈ (ρ/2n) |Σᵢ R aᵢ|`` (cm-level for targets at 1.5-3 m with ρ = 1e-2). The
+stability limit (~0.02-0.15) and ψ needs some 50-500 steps to settle. Its floor is not 0: where ∇_r ψ̂ = 0, ``2 (R p_o - x̂_o + r) =
+(ρ/n) R Σᵢ aᵢ`` (the barrier pushes the camera back), so ψ settles near ``((ρ/2n) |Σᵢ aᵢ|)²``:
+~4e-7 m² on the bundled Olympic instance (targets 4.4-4.9 m away), 5e-5 to 1e-4 m² (7-10 mm)
+for targets 1.5-3 m away, both with ρ = 1e-2; it scales with ρ². The
 minimizer of ψ̂ along ψ's family of minimizers is often metres away (the barrier prefers other
 orientations), so after ψ has settled the flow keeps drifting slowly: without a travel limit it
 usually ends at ``max_iter``, and with one it spends most of its steps using up the budget in
