@@ -396,6 +396,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_demo_parser(sub)
     add_solve_parser(sub)
     add_compare_parser(sub)
+    from mnbv_opt.cli_simulate import add_simulate_parsers  # simulate, reproduce
+
+    add_simulate_parsers(sub)
     return parser
 
 

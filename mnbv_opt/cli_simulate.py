@@ -1,0 +1,166 @@
+"""``mnbv simulate`` and ``mnbv reproduce``: the hybrid loop and the paper's Monte Carlo study.
+
+Registered in :func:`mnbv_opt.cli.build_parser` by :func:`add_simulate_parsers`. Errors are raised
+as InputError / SolverError and printed by the cli's main as one line (exit code 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+#: the paper's reported figures (Section V)
+PAPER = {
+    "error_bound_m": 0.015,
+    "correlation": {"centroid": 0.98, "supremum": 0.90},
+}
+
+
+def _positive_int(s: str) -> int:
+    try:
+        v = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {s!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a number >= 1, got {v}")
+    return v
+
+
+def _nonneg_int(s: str) -> int:
+    try:
+        v = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {s!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {v}")
+    return v
+
+
+def _common(p: argparse.ArgumentParser):
+    p.add_argument("--runs", type=_positive_int, default=None, help="runs per objective (default: the scenario's)")
+    p.add_argument("--workers", type=_positive_int, default=None, help="worker processes (default: os.cpu_count())")
+    p.add_argument("--frames", type=_positive_int, default=None, help="frames per run (default: the scenario's duration)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run on a Dask cluster: a dask.distributed scheduler address, or 'local' for a LocalCluster")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def add_simulate_parsers(sub) -> None:
+    """Add the ``simulate`` and ``reproduce`` subcommands to an argparse subparsers object."""
+    sim = sub.add_parser("simulate", help="simulate the moving camera over many frames (Monte Carlo)",
+                         description="Simulate the hybrid mNBV loop on a scenario file; write runs, summary.json and figures.")
+    sim.add_argument("scenario", metavar="SCENARIO", help="a scenario .toml file, or the name of a bundled one (olympic_rings)")
+    sim.add_argument("--objective", choices=("supremum", "centroid", "both"), default="both")
+    sim.add_argument("--seed", type=_nonneg_int, default=None, help="master seed (default: the scenario's)")
+    sim.add_argument("--realize", choices=("flow", "nlp"), default=None,
+                     help="realization: the barrier flow (default) or the Ipopt NLP clipped to the travel limit")
+    sim.add_argument("--out", default=None, metavar="DIR", help="output directory (default: results/<scenario name>)")
+    _common(sim)
+    sim.set_defaults(func=cmd_simulate)
+
+    rep = sub.add_parser("reproduce", help="the paper's whole study: Olympic rings, both objectives, 100 runs",
+                         description="Run problems/olympic_rings.toml with both objectives and print the table next to the paper's figures.")
+    rep.add_argument("--out", default="results/reproduce", metavar="DIR", help="output directory (default: results/reproduce)")
+    rep.add_argument("--seed", type=_nonneg_int, default=None, help="master seed (default: the scenario's)")
+    _common(rep)
+    rep.set_defaults(func=cmd_reproduce)
+
+
+def _run(scn, objectives, args, out_dir, realize=None, seed=None):
+    from mnbv_opt.results import save_study
+    from mnbv_opt.simulation import run_study
+
+    study = run_study(
+        scn, objectives, runs=args.runs, seed=seed, workers=args.workers, realize=realize,
+        frames=args.frames, scheduler=args.scheduler, progress=not args.quiet,
+    )
+    summary = save_study(study, out_dir)
+    if not args.no_plots:
+        from mnbv_opt.plots import write_figures
+        from mnbv_opt.results import stack_runs
+
+        arrays = {o: stack_runs(study, o) for o in study.runs}
+        write_figures(arrays, out_dir, run=0, warmup_frames=scn.warmup_frames)
+    return summary
+
+
+def format_table(summary: dict, paper: bool = False) -> str:
+    """A short text table of summary.json (errors in cm)."""
+    rows = []
+    head = f"{'objective':<10} {'runs':>4} {'frames':>6} {'final mean':>10} {'final max':>9} {'mean':>7} {'max':>7} " \
+           f"{'FOV viol.':>9} {'corr':>6}"
+    if paper:
+        head += f" {'paper':>6}"
+    head += f" {'wall s':>7} {'frames/s':>8}"
+    rows.append(head)
+    for o, s in summary["objectives"].items():
+        corr = s["correlation_error_trace"]
+        line = (f"{o:<10} {s['runs']:>4} {s['frames']:>6} {100 * s['final_mean_error_m']:>8.2f}cm "
+                f"{100 * s['final_max_error_m']:>7.2f}cm {100 * s['mean_error_m']:>5.2f}cm {100 * s['max_error_m']:>5.2f}cm "
+                f"{s['fov_violations']:>9} {f'{corr:.3f}' if corr is not None else 'n/a':>6}")
+        if paper:
+            pc = PAPER["correlation"].get(o)
+            line += f" {f'{pc:.2f}' if pc is not None else '':>6}"
+        fps = s.get("frames_per_second_wall")
+        line += f" {s['wall_seconds'] or 0:>7.1f} {fps or 0:>8.0f}"
+        rows.append(line)
+    w = summary.get("warmup_s", 0)
+    rows.append(f"(final: last frame, averaged over runs; mean/max: over targets/worst target, frames after the "
+                f"{w:.2f} s warm-up, averaged over runs; corr: Pearson r of the run-averaged mean-error and "
+                f"trace curves over all frames)")
+    return "\n".join(rows)
+
+
+def _claims(summary: dict) -> list[str]:
+    bound = PAPER["error_bound_m"]
+    obj = summary["objectives"]
+    lines = []
+    for o, s in obj.items():
+        ok = s["mean_error_m"] < bound
+        lines.append(f"  {o}: mean error after warm-up {100 * s['mean_error_m']:.2f} cm "
+                     f"{'<' if ok else '>='} {100 * bound:.1f} cm (paper: < 1.5 cm) -> {'reached' if ok else 'NOT reached'}")
+    viol = sum(s["fov_violations"] for s in obj.values())
+    lines.append(f"  field-of-view violations over all runs and objectives: {viol} (paper: targets remained in view)")
+    if "centroid" in obj and "supremum" in obj:
+        c, s = obj["centroid"]["mean_trace_m2"], obj["supremum"]["mean_trace_m2"]
+        lines.append(f"  mean trace after warm-up: centroid {1e4 * c:.3f} cm², supremum {1e4 * s:.3f} cm² "
+                     f"-> {'centroid lower (as the paper)' if c < s else 'supremum lower (paper: centroid lower)'}")
+        gc = obj["centroid"]["max_error_m"] - obj["centroid"]["mean_error_m"]
+        gs = obj["supremum"]["max_error_m"] - obj["supremum"]["mean_error_m"]
+        lines.append(f"  max - mean error after warm-up: centroid {100 * gc:.2f} cm, supremum {100 * gs:.2f} cm "
+                     f"-> {'supremum smaller (as the paper)' if gs < gc else 'centroid smaller (paper: supremum smaller)'}")
+    return lines
+
+
+def cmd_simulate(args) -> int:
+    from mnbv_opt.scenarios import resolve_scenario
+
+    scn = resolve_scenario(args.scenario)
+    objectives = scn.objectives if args.objective == "both" else (args.objective,)
+    out = Path(args.out) if args.out else Path("results") / scn.name
+    summary = _run(scn, objectives, args, out, realize=args.realize, seed=args.seed)
+    print(f"scenario {scn.name} ({scn.source}), seed {summary['seed']}, realization {summary['realize']}, "
+          f"{summary['frames']} frames of {1 / scn.fps:.4f} s")
+    print(format_table(summary))
+    print(f"wrote {out}/summary.json, {', '.join(o + '.npz' for o in objectives)}"
+          + ("" if args.no_plots else " and the figures (PNG)"))
+    return 0
+
+
+def cmd_reproduce(args) -> int:
+    from mnbv_opt.scenarios import bundled_scenario
+
+    scn = bundled_scenario("olympic_rings")
+    out = Path(args.out)
+    summary = _run(scn, ("centroid", "supremum"), args, out, realize="flow", seed=args.seed)
+    print(f"The paper's study (Section V) on {scn.source}: {summary['objectives']['centroid']['runs']} runs x 2 objectives, "
+          f"{summary['frames']} frames ({summary['duration_s']:.2f} s) each, seed {summary['seed']}")
+    print(format_table(summary, paper=True))
+    print("Against the paper's claims:")
+    for line in _claims(summary):
+        print(line)
+    print(f"wrote {out}/summary.json, centroid.npz, supremum.npz" + ("" if args.no_plots else " and Figs. 3-7 (PNG)"))
+    sys.stdout.flush()
+    return 0

@@ -1,0 +1,593 @@
+"""The hybrid system of the paper, frame after frame, and the Monte Carlo driver.
+
+One frame k (time ``t_k = k / fps``), camera at ``(r_k, R_k)``:
+
+1. **Observe.** Every true target ``x_i(t_k)`` is taken to the camera frame, ``p = R_kᵀ (x_i - r_k)``.
+   A target outside the TRUE signed field of view (14) is not observed: that target-frame counts as
+   a field-of-view violation and its filter only predicts. The others are projected into both
+   images, rounded to whole pixels (:meth:`StereoCamera.quantize`) and triangulated (1); the
+   observation is ``y = R_k p̂ + r_k`` with covariance ``Σ = R_k J Q Jᵀ R_kᵀ`` (9), J at the
+   observed (rounded) pixels.
+2. **Filter.** Frame 0 initializes the filters (:func:`~mnbv_opt.filter.initialize`, velocity and
+   acceleration zero with the scenario's ``velocity_std``, ``acceleration_std``); later frames update
+   them (3c)-(3e). The updated estimates, errors ``‖x̂_{k|k} - x_k‖`` and covariance traces
+   ``tr(H U_{k|k} Hᵀ)`` are recorded. Then all filters predict to frame k+1 (3a)-(3b).
+3. **Objective.** Supremum (5) or centroid (6) from the predicted states: prior A and ``x̂_o``.
+4. **Relative next best view** (10)-(12) from ``p_start = R_kᵀ (x̂_o - r_k)`` along a path of length
+   ``speed / fps`` (:func:`~mnbv_opt.relative.next_best_view`, A rotated by ``R_k``).
+5. **Realization** of the view with every PREDICTED target kept in view with a safety margin
+   ``m = margin_sigmas · max_i sqrt(λ_max(H U_{i,k+1|k} Hᵀ)) + margin_floor`` (see :func:`safety_margin`):
+   the barrier flow with travel limit ``speed / fps`` (default), or the NLP (option) whose pose is
+   then clipped to the travel limit (:func:`clip_motion`). A failed realization keeps the pose and
+   is counted. The pose reached is ``(r_{k+1}, R_{k+1})``; the targets move on.
+
+The camera's start: a uniformly random point of the scenario's start sphere, oriented toward the
+targets' centroid (:func:`~mnbv_opt.io.look_at_rotation`); a start that does not see every target
+with ``start.min_slack`` to spare is resampled (the number of tries is recorded).
+
+Randomness: only the start (the observations are deterministic roundings). Run ``i`` draws it from
+``np.random.SeedSequence(seed, spawn_key=(i,))`` — the i-th child of ``SeedSequence(seed).spawn`` —
+so results do not depend on how runs are spread over workers, and both objectives see the same
+starts (common random numbers).
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+import os
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mnbv_opt.errors import InputError, SolverError
+from mnbv_opt.filter import TargetFilters, initialize
+from mnbv_opt.io import look_at_rotation
+from mnbv_opt.objectives import OBJECTIVES, objective_prior
+from mnbv_opt.realization import RealizationSpec
+from mnbv_opt.relative import next_best_view
+from mnbv_opt.scenarios import REALIZE, Scenario
+from mnbv_opt.symbolic import exp_so3
+
+#: per-frame realization codes stored in ``status`` (see :data:`STATUS_NAMES`)
+ST_CONVERGED, ST_TRAVEL, ST_MAXITER, ST_CLIPPED, ST_FAILED, ST_NBV_FAILED, ST_NO_TARGET, ST_LAST = range(8)
+STATUS_NAMES = {
+    ST_CONVERGED: "converged",  # view realized (flow converged / NLP solved within the travel limit)
+    ST_TRAVEL: "travel_limit",  # flow stopped at the travel limit
+    ST_MAXITER: "max_iter",  # flow hit its iteration cap (the pose reached is used)
+    ST_CLIPPED: "nlp_clipped",  # NLP solved, motion clipped to the travel limit
+    ST_FAILED: "realization_failed",  # realization failed or infeasible: pose kept
+    ST_NBV_FAILED: "nbv_failed",  # relative next best view failed (objective behind the camera, ...)
+    ST_NO_TARGET: "no_target_in_view",  # no predicted target in the current view: pose kept
+    ST_LAST: "last_frame",  # the last frame plans nothing
+}
+STAGES = ("observe", "filter", "plan", "realize")
+
+#: accuracy of the relative next best view's endpoint (m): a micrometre, far below the pixel scale
+#: (a pixel of disparity is centimetres of range at 1-2 m) and the realization's centimetre floor
+NBV_TOL = 1e-6
+#: the barrier flow stops as "realized" once ψ (13) < VIEW_TOL, i.e. the objective sits within 1 mm
+#: of the next best view (the paper: "move until the view is realized or the maximum distance")
+VIEW_TOL = 1e-6
+
+#: realize_flow keywords used when available: dt0 (warm-started step size), view_tol
+_FLOW_KW: dict | None = None
+
+
+# ------------------------------------------------------------------------------------ pieces
+def observe(camera, r, R, X):
+    """Stereo observation of world points X (n, 3) from pose (r, R).
+
+    Returns ``(y (n, 3), Σ (n, 3, 3), observed (n,) bool, slack (n,))``: world observations and
+    covariances (9) with J at the rounded pixels; ``observed`` is False for points outside the true
+    signed field of view (14) (or with a rounded disparity <= 0), whose y and Σ are placeholders
+    (zeros and the identity) that :func:`~mnbv_opt.filter.update` ignores; ``slack`` is the smallest
+    signed slack of (14) of each point, metres.
+
+    The same closed forms as :meth:`StereoCamera.project`, ``quantize``, ``triangulate``,
+    ``jacobian`` (the tests compare them), written once for all targets without input checks.
+    """
+    f, b, w = camera.focal, camera.baseline, camera.width
+    P = (X - r) @ R
+    x, yy, z = P[:, 0], P[:, 1], P[:, 2]
+    ax, ay = np.abs(x), np.abs(yy)
+    s0 = (w * z - b * f) / (2 * f) - ax
+    s1 = w * z / (2 * f) - ay
+    s2 = z - b * f / w
+    slack = np.minimum(np.minimum(s0, s1), s2)
+    vis = (s0 >= 0) & (s1 >= 0) & (s2 > 0)
+    zs = np.where(vis, z, 1.0)
+    xl = np.rint(f * (x + b / 2) / zs)
+    xr = np.rint(f * (x - b / 2) / zs)
+    yp = np.rint(f * yy / zs)
+    d = xl - xr
+    vis &= d > 0
+    d = np.where(vis, d, 1.0)
+    n = X.shape[0]
+    p_hat = np.empty((n, 3))
+    p_hat[:, 0] = b * (xl + xr) / (2 * d)
+    p_hat[:, 1] = b * yp / d
+    p_hat[:, 2] = b * f / d
+    d2 = d * d
+    J = np.zeros((n, 3, 3))
+    J[:, 0, 0] = -b * xr / d2
+    J[:, 0, 1] = b * xl / d2
+    J[:, 1, 0] = -b * yp / d2
+    J[:, 1, 1] = b * yp / d2
+    J[:, 1, 2] = b / d
+    J[:, 2, 0] = -b * f / d2
+    J[:, 2, 1] = b * f / d2
+    RJ = R @ J
+    S = RJ @ camera.Q @ np.swapaxes(RJ, 1, 2)
+    y = p_hat @ R.T + r
+    hidden = ~vis
+    if hidden.any():
+        y[hidden] = 0.0
+        S[hidden] = np.eye(3)
+    return y, S, vis, slack
+
+
+def kf_update(filters: TargetFilters, y, sigma, observed) -> TargetFilters:
+    """The update (3c)-(3e) of :func:`mnbv_opt.filter.update` in its standard form
+    ``U ← U - K S Kᵀ`` (symmetrized), using ``H = [I 0 0]`` to skip the 9x9 products of the Joseph
+    form: the same numbers to rounding (the tests compare both), about five times faster."""
+    x, P = filters.x, filters.P
+    S = P[:, :3, :3] + sigma
+    PHt = P[:, :, :3]
+    K = np.swapaxes(np.linalg.solve(S, np.swapaxes(PHt, 1, 2)), 1, 2)  # (n, 9, 3)
+    x_new = x + np.einsum("nij,nj->ni", K, y - x[:, :3])
+    P_new = P - K @ np.swapaxes(PHt, 1, 2)
+    P_new = 0.5 * (P_new + np.swapaxes(P_new, 1, 2))
+    obs = np.asarray(observed, bool)
+    if obs.all():
+        return TargetFilters(x_new, P_new)
+    return TargetFilters(np.where(obs[:, None], x_new, x), np.where(obs[:, None, None], P_new, P))
+
+
+def kf_predict(filters: TargetFilters, F: np.ndarray, W: np.ndarray) -> TargetFilters:
+    """(3a)-(3b) of :func:`mnbv_opt.filter.predict` with the model's F and W computed once per run."""
+    return TargetFilters(filters.x @ F.T, F @ filters.P @ F.T + W)
+
+
+def safety_margin(scn: Scenario, pos_cov: np.ndarray) -> float:
+    """``margin_sigmas · max_i sqrt(λ_max(C_i)) + margin_floor`` for predicted position covariances C."""
+    lam = np.linalg.eigvalsh(pos_cov)[:, -1]
+    return float(scn.margin_sigmas * math.sqrt(max(float(lam.max()), 0.0)) + scn.margin_floor)
+
+
+def sample_start(scn: Scenario, rng: np.random.Generator, X0: np.ndarray):
+    """A start pose on the scenario's sphere, looking at the centroid of X0, seeing every target with
+    ``start_min_slack`` to spare; returns ``(r, R, tries)``."""
+    c = X0.mean(axis=0)
+    for tries in range(1, scn.start_max_tries + 1):
+        u = rng.normal(size=3)
+        nu = np.linalg.norm(u)
+        if nu == 0:
+            continue
+        r = scn.start_center + scn.start_radius * u / nu
+        if np.linalg.norm(c - r) == 0:
+            continue
+        R = look_at_rotation(r, c)
+        if float(scn.camera.fov_slacks((X0 - r) @ R).min()) >= scn.start_min_slack:
+            return r, R, tries
+    raise InputError(
+        f"{scn.source}: no start on the sphere of radius {scn.start_radius} m sees every target with "
+        f"{scn.start_min_slack} m to spare after {scn.start_max_tries} tries (enlarge [start] radius)"
+    )
+
+
+def log_so3(R: np.ndarray) -> np.ndarray:
+    """The rotation vector w with ``exp_so3(w) = R`` (angle in [0, π])."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(R).as_rotvec()
+
+
+def clip_motion(spec: RealizationSpec, r1, R1, max_travel: float, halvings: int = 12, required: float | None = None):
+    """Move from the spec's pose toward ``(r1, R1)`` with the translation limited to ``max_travel``.
+
+    The camera position moves on the straight line, ``r(t) = r0 + t (r1 - r0)`` with
+    ``t = min(1, max_travel / ‖r1 - r0‖)``; the rotation on the geodesic, ``R(s) = R0 Exp(s Log(R0ᵀ R1))``.
+    Rotation costs no travel (as in the barrier flow, whose travel is the camera's path Σ|Δr|), so
+    ``s = 1`` is tried first, then ``s = t``. The interpolated pose need not keep every target in view
+    (the field of view is not convex in the pose), so t (and s) are halved until every predicted
+    target is inside the view with ``required`` (default: the spec's margin) to spare. Returns
+    ``(r, R, t)``; t = 0 means the pose is kept.
+    """
+    r0, R0 = spec.position, spec.rotation
+    r1, R1 = np.asarray(r1, float), np.asarray(R1, float)
+    need = spec.margin if required is None else float(required)
+    d = float(np.linalg.norm(r1 - r0))
+    t = 1.0 if d <= max_travel else max_travel / d
+    if t >= 1.0:
+        return r1.copy(), R1.copy(), 1.0
+    w = log_so3(R0.T @ R1)
+
+    def ok(r, R):
+        return float(spec.camera.fov_slacks((spec.targets - r) @ R).min()) >= need
+
+    for _ in range(halvings):
+        r = r0 + t * (r1 - r0)
+        for s_ in (1.0, t):
+            R = R1 if s_ == 1.0 else R0 @ exp_so3(s_ * w)
+            if ok(r, R):
+                return r, R.copy(), t
+        t *= 0.5
+    return r0.copy(), R0.copy(), 0.0
+
+
+class _RestoreMarginSpec(RealizationSpec):
+    """A spec whose start may violate the safety margin (targets still inside the signed view):
+    the NLP's hard constraints then restore the margin from the infeasible start."""
+
+    def check_start(self) -> None:
+        slack = self.camera.fov_slacks(self.relative_targets()).min(axis=1)
+        if np.any(slack <= 0):
+            i = int(np.argmin(slack))
+            raise InputError(f"target {i} is outside the field of view at the start (signed margin {slack[i]:.4g} m)")
+
+
+def _realize_nlp_step(realize_nlp, cam, r, R, Xp, x_o, view, scn, m, s_min, travel_limit, warm):
+    """One NLP realization clipped to the travel limit: ``(r, R, code, warm)``."""
+    cls = RealizationSpec if s_min > m else _RestoreMarginSpec
+    spec = cls(cam, r, R, Xp, x_o, view, rho=scn.rho, gain=scn.gain, margin=m)
+    if warm is not None:
+        warm = dict(warm)
+        warm["x"] = np.concatenate([r, R.ravel(order="F")])  # primal start: the current pose
+    res = realize_nlp(spec, warm=warm)
+    if not (res.success and np.all(np.isfinite(res.position))):
+        return r, R, ST_FAILED, None
+    r1, R1, t = clip_motion(spec, res.position, res.rotation, travel_limit, required=min(m, s_min))
+    code = ST_CONVERGED if t >= 1.0 else (ST_CLIPPED if t > 0 else ST_FAILED)
+    return r1, R1, code, res.extra.get("warm")
+
+
+# ------------------------------------------------------------------------------------- one run
+@dataclass
+class RunResult:
+    """One simulated run. Arrays are per frame (F) and per target (n)."""
+
+    objective: str
+    run: int
+    error: np.ndarray  # (F, n) ‖x̂_{k|k} - x_k‖, m
+    trace: np.ndarray  # (F, n) tr(H U_{k|k} Hᵀ), m²
+    estimate: np.ndarray  # (F, n, 3) x̂_{k|k}, m
+    camera_position: np.ndarray  # (F, 3) r_k
+    camera_rotation: np.ndarray  # (F, 3, 3) R_k
+    observed: np.ndarray  # (F, n) bool
+    fov_slack: np.ndarray  # (F, n) smallest true signed slack of (14), m
+    margin: np.ndarray  # (F,) safety margin used when planning frame k -> k+1, m
+    status: np.ndarray  # (F,) realization code (STATUS_NAMES)
+    travel: np.ndarray  # (F,) ‖r_{k+1} - r_k‖, m
+    start_tries: int
+    seconds: float
+    stage_seconds: np.ndarray = field(default_factory=lambda: np.zeros(len(STAGES)))
+
+    @property
+    def fov_violations(self) -> int:
+        return int((~self.observed).sum())
+
+
+def _flow_kwargs() -> dict:
+    global _FLOW_KW
+    if _FLOW_KW is None:
+        from mnbv_opt.realize_flow import realize_flow
+
+        params = inspect.signature(realize_flow).parameters
+        _FLOW_KW = {"dt0": "dt0" in params, "view_tol": "view_tol" in params}
+    return _FLOW_KW
+
+
+def simulate_run(
+    scn: Scenario,
+    objective: str,
+    run: int,
+    *,
+    seed: int | None = None,
+    realize: str | None = None,
+    frames: int | None = None,
+    truth: np.ndarray | None = None,
+) -> RunResult:
+    """Simulate run number ``run`` of ``scn`` with ``objective``; see the module docstring.
+
+    ``seed`` (default ``scn.seed``), ``realize`` (``"flow"`` | ``"nlp"``, default ``scn.realize``) and
+    ``frames`` (default ``scn.frames``) override the scenario; ``truth`` (frames, n, 3) replaces the
+    scenario's trajectories (used by tests to force a target out of view).
+    """
+    if objective not in OBJECTIVES:
+        raise InputError(f"unknown objective {objective!r}; expected one of {', '.join(OBJECTIVES)}")
+    realize = scn.realize if realize is None else realize
+    if realize not in REALIZE:
+        raise InputError(f"unknown realization {realize!r}; expected one of {', '.join(REALIZE)}")
+    seed = scn.seed if seed is None else int(seed)
+    X = scn.truth(frames) if truth is None else np.asarray(truth, float)
+    F, n = X.shape[0], X.shape[1]
+    cam, model = scn.camera, scn.motion_model
+    Fm, Wm = model.F, model.W
+    travel_limit = scn.max_travel
+    use_dt0, flow_kw = False, {}
+    if realize == "flow":
+        from mnbv_opt.realize_flow import realize_flow
+
+        kw_ok = _flow_kwargs()
+        use_dt0 = kw_ok["dt0"]
+        flow_kw = {"view_tol": VIEW_TOL} if kw_ok["view_tol"] else {}
+    else:
+        from mnbv_opt.realize_nlp import realize_nlp
+
+    t_run = time.perf_counter()
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(int(run),)))
+    r, R, tries = sample_start(scn, rng, X[0])
+
+    out = RunResult(
+        objective=objective,
+        run=int(run),
+        error=np.zeros((F, n)),
+        trace=np.zeros((F, n)),
+        estimate=np.zeros((F, n, 3)),
+        camera_position=np.zeros((F, 3)),
+        camera_rotation=np.zeros((F, 3, 3)),
+        observed=np.zeros((F, n), bool),
+        fov_slack=np.zeros((F, n)),
+        margin=np.zeros(F),
+        status=np.full(F, ST_LAST, np.int8),
+        travel=np.zeros(F),
+        start_tries=tries,
+        seconds=0.0,
+    )
+    st = out.stage_seconds
+    filt = None
+    dt_flow = None
+    warm = None
+    clock = time.perf_counter
+    for k in range(F):
+        t0 = clock()
+        out.camera_position[k] = r
+        out.camera_rotation[k] = R
+        y, S, vis, slack = observe(cam, r, R, X[k])
+        out.observed[k] = vis
+        out.fov_slack[k] = slack
+        t1 = clock()
+        if filt is None:
+            if not vis.all():  # cannot happen after sample_start; guard for custom truths
+                raise SolverError(f"run {run}: targets {np.flatnonzero(~vis).tolist()} not seen at the first frame")
+            filt = initialize(y, S, scn.velocity_std, scn.acceleration_std)
+        else:
+            filt = kf_update(filt, y, S, vis)
+        est = filt.x[:, :3]
+        out.estimate[k] = est
+        out.error[k] = np.linalg.norm(est - X[k], axis=1)
+        out.trace[k] = np.trace(filt.P[:, :3, :3], axis1=1, axis2=2)
+        if k == F - 1:
+            st[0] += t1 - t0
+            st[1] += clock() - t1
+            break
+        filt = kf_predict(filt, Fm, Wm)
+        Xp = filt.x[:, :3]
+        Cp = filt.P[:, :3, :3]
+        t2 = clock()
+
+        # plan: objective and relative next best view
+        prior = objective_prior(objective, Xp, Cp)
+        p_start = R.T @ (prior.position - r)
+        code = ST_CONVERGED
+        view = None
+        if p_start[2] > 0:
+            try:
+                view = next_best_view(
+                    cam, prior.covariance, p_start, R, travel_limit, scn.criterion, tol=NBV_TOL
+                ).position
+            except (InputError, SolverError):
+                view = None
+        if view is None:
+            code = ST_NBV_FAILED
+        t3 = clock()
+
+        # realize it, keeping every predicted target in view with a safety margin
+        r_new, R_new = r, R
+        if view is not None:
+            slack_now = np.asarray(cam.fov_slacks((Xp - r) @ R)).min(axis=1)
+            keep = slack_now > 0
+            if not keep.any():
+                code = ST_NO_TARGET
+            else:
+                m_want = safety_margin(scn, Cp[keep])
+                s_min = float(slack_now[keep].min())
+                try:
+                    if realize == "flow":
+                        # the flow needs a start inside the margin; its barrier then pushes the
+                        # targets back inward, so a shrunk margin recovers by itself
+                        m = min(m_want, 0.5 * s_min)
+                        spec = RealizationSpec(
+                            cam, r, R, Xp[keep], prior.position, view, rho=scn.rho, gain=scn.gain, margin=m
+                        )
+                        kw = {"dt0": dt_flow} if (use_dt0 and dt_flow is not None) else {}
+                        res = realize_flow(spec, max_travel=travel_limit, **flow_kw, **kw)
+                        if res.success and np.all(np.isfinite(res.position)):
+                            r_new, R_new = res.position, res.rotation
+                            code = {"converged": ST_CONVERGED, "travel_limit": ST_TRAVEL}.get(res.status, ST_MAXITER)
+                            dt_flow = res.extra.get("dt", dt_flow)
+                        else:
+                            code = ST_FAILED
+                    else:
+                        m = m_want
+                        r_new, R_new, code, warm = _realize_nlp_step(
+                            realize_nlp, cam, r, R, Xp[keep], prior.position, view, scn, m, s_min, travel_limit, warm
+                        )
+                        if code == ST_FAILED and s_min <= m_want:
+                            m = 0.5 * s_min  # the margin cannot be restored: keep what is left
+                            r_new, R_new, code, warm = _realize_nlp_step(
+                                realize_nlp, cam, r, R, Xp[keep], prior.position, view, scn, m, s_min, travel_limit, None
+                            )
+                    out.margin[k] = m
+                except (InputError, SolverError, RuntimeError):
+                    code = ST_FAILED
+                    r_new, R_new = r, R
+        out.status[k] = code
+        out.travel[k] = float(np.linalg.norm(r_new - r))
+        r, R = np.asarray(r_new, float).copy(), np.asarray(R_new, float).copy()
+        t4 = clock()
+        st += (t1 - t0, t2 - t1, t3 - t2, t4 - t3)
+    out.seconds = time.perf_counter() - t_run
+    return out
+
+
+# ------------------------------------------------------------------------------- Monte Carlo
+_RUN_LOCK = threading.Lock()  # the compiled Functions' buffers are per process, not re-entrant
+
+
+def _task(args) -> RunResult:
+    scn, objective, run, seed, realize, frames = args
+    with _RUN_LOCK:
+        return simulate_run(scn, objective, run, seed=seed, realize=realize, frames=frames)
+
+
+@dataclass
+class StudyResult:
+    """Runs of one scenario: ``runs[objective]`` is the list of RunResult ordered by run index;
+    ``wall_seconds[objective]`` the wall time of that objective's batch."""
+
+    scenario: Scenario
+    seed: int
+    realize: str
+    frames: int
+    workers: int
+    runs: dict
+    wall_seconds: dict
+    scheduler: str | None = None
+
+
+def _progress(total, desc, enabled):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="run", disable=not enabled, file=None, leave=True, dynamic_ncols=True)
+
+
+def run_study(
+    scn: Scenario,
+    objectives=None,
+    *,
+    runs: int | None = None,
+    seed: int | None = None,
+    workers: int | None = None,
+    realize: str | None = None,
+    frames: int | None = None,
+    scheduler: str | None = None,
+    progress: bool = True,
+) -> StudyResult:
+    """Run ``runs`` simulations of each objective, in parallel across ``workers`` processes
+    (default ``os.cpu_count()``; 1 runs in this process) or on a Dask cluster (``scheduler``: the
+    address of a ``dask.distributed`` scheduler, or ``"local"`` for a LocalCluster with ``workers``
+    processes). The results are identical for any worker count or scheduler."""
+    objectives = tuple(scn.objectives if objectives is None else objectives)
+    for o in objectives:
+        if o not in OBJECTIVES:
+            raise InputError(f"unknown objective {o!r}; expected one of {', '.join(OBJECTIVES)}")
+    runs = scn.runs if runs is None else int(runs)
+    if runs < 1:
+        raise InputError(f"runs must be >= 1, got {runs}")
+    seed = scn.seed if seed is None else int(seed)
+    if seed < 0:
+        raise InputError(f"seed must be >= 0, got {seed}")
+    realize = scn.realize if realize is None else realize
+    if realize not in REALIZE:
+        raise InputError(f"unknown realization {realize!r}; expected one of {', '.join(REALIZE)}")
+    frames = scn.frames if frames is None else int(frames)
+    if frames < 2:
+        raise InputError(f"frames must be >= 2, got {frames}")
+    workers = (os.cpu_count() or 1) if workers is None else int(workers)
+    if workers < 1:
+        raise InputError(f"workers must be >= 1, got {workers}")
+
+    results: dict = {}
+    walls: dict = {}
+    if scheduler is not None:
+        _run_dask(scn, objectives, runs, seed, realize, frames, workers, scheduler, progress, results, walls)
+    elif workers == 1 or runs == 1:
+        for o in objectives:
+            t0 = time.perf_counter()
+            with _progress(runs, o, progress) as bar:
+                out = []
+                for i in range(runs):
+                    out.append(_task((scn, o, i, seed, realize, frames)))
+                    bar.update(1)
+            results[o] = out
+            walls[o] = time.perf_counter() - t0
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        ctx = mp.get_context(_start_method())
+        with ProcessPoolExecutor(max_workers=min(workers, runs), mp_context=ctx) as pool:
+            # warm the workers (imports and compiled Functions) outside the timed batches
+            list(pool.map(_warm, [(scn, realize)] * min(workers, runs)))
+            for o in objectives:
+                t0 = time.perf_counter()
+                futs = {pool.submit(_task, (scn, o, i, seed, realize, frames)): i for i in range(runs)}
+                out = [None] * runs
+                with _progress(runs, o, progress) as bar:
+                    for f in as_completed(futs):
+                        out[futs[f]] = f.result()
+                        bar.update(1)
+                results[o] = out
+                walls[o] = time.perf_counter() - t0
+    return StudyResult(scn, seed, realize, frames, workers, results, walls, scheduler)
+
+
+def _start_method() -> str:
+    """``fork`` on Linux (fast, and scripts need no ``if __name__ == "__main__"`` guard; the pool is
+    created before any progress-bar thread), ``spawn`` elsewhere; ``MNBV_MP_START`` overrides."""
+    import multiprocessing as mp
+    import sys
+
+    env = os.environ.get("MNBV_MP_START")
+    if env:
+        if env not in mp.get_all_start_methods():
+            raise InputError(f"MNBV_MP_START={env!r} is not a start method here ({', '.join(mp.get_all_start_methods())})")
+        return env
+    return "fork" if sys.platform.startswith("linux") else "spawn"
+
+
+def _warm(args) -> int:
+    """Build (or load) the compiled Functions of this worker once, with a 2-frame run."""
+    scn, realize = args
+    with _RUN_LOCK:
+        simulate_run(scn, scn.objectives[0], 0, realize=realize, frames=2)
+    return os.getpid()
+
+
+def _run_dask(scn, objectives, runs, seed, realize, frames, workers, scheduler, progress, results, walls):
+    try:
+        from dask.distributed import Client, LocalCluster, as_completed
+    except ImportError:
+        raise InputError(
+            "--scheduler needs dask.distributed: pip install 'dask[distributed]' (or the mnbv-opt[dask] extra)"
+        ) from None
+    cluster = None
+    if scheduler == "local":
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+        client = Client(cluster)
+    else:
+        try:
+            client = Client(scheduler, timeout="20s")
+        except (OSError, TimeoutError) as e:
+            raise InputError(f"cannot connect to the Dask scheduler at {scheduler}: {e}") from None
+    try:
+        client.run(_warm, (scn, realize))  # build the compiled Functions on every worker once
+        for o in objectives:
+            t0 = time.perf_counter()
+            futs = client.map(_task, [(scn, o, i, seed, realize, frames) for i in range(runs)], pure=False)
+            index = {f.key: i for i, f in enumerate(futs)}
+            out = [None] * runs
+            with _progress(runs, o, progress) as bar:
+                for f in as_completed(futs):
+                    out[index[f.key]] = f.result()
+                    bar.update(1)
+            results[o] = out
+            walls[o] = time.perf_counter() - t0
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()

@@ -1,0 +1,223 @@
+"""The hybrid loop and the Monte Carlo driver: observation model, filter fast path, short studies,
+reproducibility across workers, saved files, the NLP realization, targets lost from view, the CLI."""
+
+import json
+
+import numpy as np
+import pytest
+from conftest import random_rotation, random_spd
+
+from mnbv_opt.camera import paper_camera
+from mnbv_opt.errors import InputError
+from mnbv_opt.filter import MotionModel, initialize, predict, update
+from mnbv_opt.realization import RealizationSpec
+from mnbv_opt.results import load_study, save_study
+from mnbv_opt.scenarios import bundled_scenario
+from mnbv_opt.simulation import (
+    ST_LAST,
+    clip_motion,
+    kf_predict,
+    kf_update,
+    observe,
+    run_study,
+    safety_margin,
+    simulate_run,
+)
+
+FRAMES = 24  # 0.8 s of flight
+
+
+@pytest.fixture(scope="module")
+def scn():
+    return bundled_scenario("olympic_rings")
+
+
+@pytest.fixture(scope="module")
+def study(scn):
+    return run_study(scn, runs=3, frames=FRAMES, workers=2, progress=False)
+
+
+# ------------------------------------------------------------------------------ building blocks
+def test_observe_matches_the_camera_model(rng):
+    cam = paper_camera()
+    R = random_rotation(rng)
+    r = rng.normal(size=3)
+    P = np.column_stack([rng.uniform(-0.4, 0.4, 6), rng.uniform(-0.4, 0.4, 6), rng.uniform(0.8, 2.0, 6)])
+    P[5] = [3.0, 0.0, 1.0]  # outside the view
+    X = P @ R.T + r
+    y, S, vis, slack = observe(cam, r, R, X)
+    assert vis.tolist() == [True] * 5 + [False]
+    assert np.allclose(slack, cam.fov_slacks(P).min(axis=1))
+    px = cam.quantize(cam.project(P[:5]))
+    assert np.allclose(y[:5], cam.triangulate(px) @ R.T + r, atol=1e-12)
+    J = cam.jacobian(px)
+    assert np.allclose(S[:5], R @ J @ cam.Q @ np.swapaxes(J, 1, 2) @ R.T, rtol=1e-12, atol=1e-18)
+    assert np.all(np.isfinite(y)) and np.all(np.isfinite(S))
+    # behind the camera: not observed, no NaN
+    y, S, vis, _ = observe(cam, np.zeros(3), np.eye(3), np.array([[0.0, 0.0, -1.0], [0.0, 0.0, 0.0]]))
+    assert not vis.any() and np.all(np.isfinite(y)) and np.all(np.isfinite(S))
+
+
+def test_fast_filter_equals_the_reference(rng):
+    n = 6
+    y0 = rng.normal(size=(n, 3))
+    S0 = np.stack([random_spd(rng, 1e-4) for _ in range(n)])
+    f = initialize(y0, S0, 0.5, 1.0)
+    m = MotionModel(1 / 30, "jerk", 0.13)
+    for _ in range(5):
+        a, b = predict(f, m), kf_predict(f, m.F, m.W)
+        assert np.allclose(a.x, b.x) and np.allclose(a.P, b.P)
+        y = a.x[:, :3] + rng.normal(scale=0.01, size=(n, 3))
+        S = np.stack([random_spd(rng, 1e-4) for _ in range(n)])
+        obs = rng.random(n) > 0.3
+        u1, u2 = update(a, y, S, observed=obs), kf_update(b, y, S, obs)
+        assert np.allclose(u1.x, u2.x, rtol=1e-10, atol=1e-14)
+        assert np.allclose(u1.P, u2.P, rtol=1e-8, atol=1e-14)
+        f = u1
+
+
+def test_safety_margin_and_clip_motion(scn, rng):
+    C = np.stack([np.diag([4e-4, 1e-4, 1e-4]), np.diag([1e-4, 9e-4, 1e-4])])
+    assert safety_margin(scn, C) == pytest.approx(3 * 0.03 + scn.margin_floor)
+    cam = scn.camera
+    X = np.array([[0.0, 0.0, 1.5], [0.3, 0.1, 1.6]])
+    spec = RealizationSpec(cam, np.zeros(3), np.eye(3), X, X[0], [0, 0, 1.0], margin=0.01)
+    R1 = random_rotation(np.random.default_rng(3))
+    from mnbv_opt.io import look_at_rotation
+
+    r1 = np.array([0.5, 0.0, 0.2])
+    R1 = look_at_rotation(r1, X.mean(axis=0))
+    r, R, t = clip_motion(spec, r1, R1, 1 / 30)
+    assert 0 < t < 1
+    assert np.linalg.norm(r) <= 1 / 30 + 1e-12
+    assert np.allclose(R.T @ R, np.eye(3)) and np.linalg.det(R) == pytest.approx(1.0)
+    assert cam.fov_slacks((X - r) @ R).min() >= 0.01
+    r, R, t = clip_motion(spec, np.array([0.01, 0, 0]), R1, 1 / 30)
+    assert t == 1.0 and np.allclose(R, R1)
+
+
+# ------------------------------------------------------------------------------------ the loop
+def test_short_study_bounded_and_in_view(study, scn):
+    for o in ("supremum", "centroid"):
+        runs = study.runs[o]
+        assert len(runs) == 3
+        for rr in runs:
+            assert rr.error.shape == (FRAMES, 5) and np.all(np.isfinite(rr.error))
+            assert np.all(np.isfinite(rr.trace)) and np.all(rr.trace > 0)
+            assert rr.error.max() < 0.10  # bounded: 10 cm in the worst target-frame
+            assert rr.fov_violations == 0
+            assert rr.status[-1] == ST_LAST
+            assert np.all(rr.travel <= scn.max_travel + 1e-9)
+            R = rr.camera_rotation
+            assert np.allclose(np.swapaxes(R, 1, 2) @ R, np.eye(3), atol=1e-9)
+        # the same starts for both objectives (common random numbers), different across runs
+    a, b = study.runs["supremum"], study.runs["centroid"]
+    for i in range(3):
+        assert np.array_equal(a[i].camera_position[0], b[i].camera_position[0])
+    assert not np.allclose(a[0].camera_position[0], a[1].camera_position[0])
+
+
+def test_results_identical_for_one_and_two_workers(study, scn):
+    one = run_study(scn, runs=3, frames=FRAMES, workers=1, progress=False)
+    for o in study.runs:
+        for x, y in zip(study.runs[o], one.runs[o], strict=True):
+            for k in ("error", "trace", "estimate", "camera_position", "camera_rotation", "observed", "status"):
+                assert np.array_equal(getattr(x, k), getattr(y, k)), k
+
+
+def test_seed_changes_the_starts(scn):
+    a = simulate_run(scn, "centroid", 0, frames=2, seed=1)
+    b = simulate_run(scn, "centroid", 0, frames=2, seed=2)
+    assert not np.allclose(a.camera_position[0], b.camera_position[0])
+
+
+def test_saved_files_reload(study, tmp_path):
+    summary = save_study(study, tmp_path)
+    s2, arrays = load_study(tmp_path)
+    assert s2 == json.loads(json.dumps(summary))
+    for o in ("supremum", "centroid"):
+        d = np.load(tmp_path / f"{o}.npz")
+        assert d["error"].shape == (3, FRAMES, 5)
+        assert d["trace"].shape == (3, FRAMES, 5)
+        assert d["estimate"].shape == (3, FRAMES, 5, 3)
+        assert d["camera_position"].shape == (3, FRAMES, 3)
+        assert d["camera_rotation"].shape == (3, FRAMES, 3, 3)
+        assert d["truth"].shape == (FRAMES, 5, 3) and d["time"].shape == (FRAMES,)
+        assert d["observed"].dtype == bool
+        assert np.array_equal(d["error"], arrays[o]["error"])
+        s = summary["objectives"][o]
+        for key in ("runs", "frames", "final_mean_error_m", "final_max_error_m", "mean_error_m", "fov_violations",
+                    "correlation_error_trace", "wall_seconds"):
+            assert key in s
+        assert s["runs"] == 3 and s["frames"] == FRAMES and s["fov_violations"] == 0
+        assert s["final_max_error_m"] >= s["final_mean_error_m"] > 0
+        # the summary is recomputed from the saved arrays
+        assert s["final_mean_error_m"] == pytest.approx(d["error"][:, -1].mean())
+
+
+def test_nlp_realization_short_run(scn):
+    rr = simulate_run(scn, "supremum", 0, frames=15, realize="nlp")
+    assert np.all(np.isfinite(rr.error)) and rr.error.max() < 0.10
+    assert rr.fov_violations == 0
+    assert np.all(rr.travel <= scn.max_travel + 1e-9)
+    assert (rr.status[:-1] <= 3).all()  # every frame realized (possibly clipped), none failed
+
+
+def test_target_forced_out_of_view_is_handled(scn):
+    X = scn.truth(30).copy()
+    X[8:, 4] += np.arange(22)[:, None] * np.array([0.15, 0.0, 0.0])  # target 4 bolts sideways at 4.5 m/s
+    rr = simulate_run(scn, "supremum", 0, truth=X)
+    lost = ~rr.observed[:, 4]
+    assert lost.sum() > 0 and rr.fov_violations == int(lost.sum())
+    assert rr.observed[:, :4].all()  # the others stay in view
+    assert np.all(np.isfinite(rr.error)) and np.all(np.isfinite(rr.trace)) and np.all(np.isfinite(rr.camera_position))
+    k = int(np.argmax(lost))
+    assert np.all(np.diff(rr.trace[k:, 4]) > 0)  # the lost target's filter only predicts: its covariance grows
+
+
+def test_bad_study_options(scn):
+    with pytest.raises(InputError):
+        run_study(scn, ["best"], runs=1, frames=2, progress=False)
+    with pytest.raises(InputError):
+        run_study(scn, runs=1, frames=2, realize="teleport", progress=False)
+    with pytest.raises(InputError):
+        run_study(scn, runs=0, frames=2, progress=False)
+
+
+def test_dask_local_cluster_matches_local_runs(scn):
+    distributed = pytest.importorskip("distributed")
+    a = run_study(scn, ["centroid"], runs=3, frames=10, workers=1, progress=False)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl:
+        b = run_study(scn, ["centroid"], runs=3, frames=10, scheduler=cl.scheduler_address, progress=False)
+    assert b.scheduler == cl.scheduler_address
+    for x, y in zip(a.runs["centroid"], b.runs["centroid"], strict=True):
+        assert np.array_equal(x.error, y.error) and np.array_equal(x.camera_rotation, y.camera_rotation)
+
+
+# ---------------------------------------------------------------------------------------- CLI
+def test_cli_simulate_writes_everything(tmp_path, capsys):
+    from mnbv_opt.cli import main
+
+    out = tmp_path / "out"
+    rc = main(["simulate", "olympic_rings", "--runs", "2", "--frames", "8", "--workers", "1", "--objective",
+               "centroid", "--out", str(out), "--quiet", "--seed", "5"])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "centroid" in text and "summary.json" in text
+    summary = json.loads((out / "summary.json").read_text())
+    assert list(summary["objectives"]) == ["centroid"] and summary["seed"] == 5
+    assert (out / "centroid.npz").is_file() and (out / "fig5_errors_centroid.png").is_file()
+
+
+def test_cli_errors_are_one_line(tmp_path, capsys):
+    from mnbv_opt.cli import main
+
+    assert main(["simulate", str(tmp_path / "nope.toml"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "no such scenario" in err and len(err.splitlines()) == 1
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[scenario]\nfps = 30.0\nduration_s = 1.0\nbogus = 1\n")
+    assert main(["simulate", str(bad), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "unknown key 'bogus'" in err and len(err.splitlines()) == 1
+    assert main(["simulate", "olympic_rings", "--runs", "0"]) == 2
