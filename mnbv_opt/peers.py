@@ -99,6 +99,8 @@ def numpy_realize_flow(
     grad_tol: float = 1e-10,
     psi_tol: float = 1e-14,
     view_tol: float = 0.0,
+    stall_steps: int = rf.STALL_STEPS,
+    stall_rtol: float = rf.STALL_RTOL,
     dt0: float | None = None,
 ) -> Realization:
     """The barrier flow (20) step by step in NumPy/SciPy with the step control of the compiled flow."""
@@ -110,9 +112,10 @@ def numpy_realize_flow(
     dt = rf.DT0 if dt0 is None else float(dt0)
     f, psi, margin, g_r, g_R = _barrier_state(spec, r, R)
     path, it, acc, status = 0.0, 0, 0, ""
+    psi_ref, stall = psi, 0
     while True:
         gn = math.sqrt(g_r @ g_r + np.sum(g_R * g_R))
-        if gn < grad_tol or psi < view_tol:
+        if gn < grad_tol or psi < view_tol or (stall_steps > 0 and stall >= stall_steps):
             status = "converged"
             break
         if it >= max_iter:
@@ -133,6 +136,10 @@ def numpy_realize_flow(
         if m_c > spec.margin and dec > 0:
             acc += 1
             path += float(np.linalg.norm(r_c - r))
+            if psi_c < psi_ref * (1 - stall_rtol):
+                psi_ref, stall = psi_c, 0
+            else:
+                stall += 1
             r, R, f, psi, margin, g_r, g_R = r_c, R_c, f_c, psi_c, m_c, g_rc, g_Rc
             if capped:
                 status = "travel_limit"

@@ -72,23 +72,26 @@ STATE = {
     "accepted": 25,  # steps accepted
     "status": 26,  # STATUS code, 0 while running
     "last_accepted": 27,  # 1 if the step that produced this column was accepted
+    "psi_ref": 28,  # ψ at the last accepted step that decreased it by more than stall_rtol
+    "stall": 29,  # accepted steps since then
 }
-NX = 28
+NX = 30
 
 #: status codes of the state vector and their names in :class:`Realization`.
-STATUS = {1: "converged", 2: "converged", 3: "travel_limit", 4: "max_iter", 5: "converged"}
+STATUS = {1: "converged", 2: "converged", 3: "travel_limit", 4: "max_iter", 5: "converged", 6: "converged"}
 _STATUS_DETAIL = {
     1: "gradient norm below grad_tol",
     2: "change of the barrier objective below psi_tol",
     3: "camera path reached max_travel",
     4: "iteration cap reached",
     5: "psi below view_tol (view realized)",
+    6: "psi stalled (view realized as closely as the barrier allows)",
 }
 
 # parameter vector after the 3n target coordinates
 _PAR = ("p_o", "x_o", "rho", "gain", "margin", "max_travel", "grad_tol", "psi_tol", "max_iter",
-        "grow", "shrink", "dt_max", "view_tol")
-_NPAR = 17
+        "grow", "shrink", "dt_max", "view_tol", "stall_rtol", "stall_steps")
+_NPAR = 19
 
 #: default step control: initial Δt, growth on acceptance, shrink on rejection, Δt cap. On
 #: Olympic-like instances grow 1.2 / shrink 0.2 reaches a 3.33 cm travel limit in ~30% fewer steps
@@ -100,12 +103,16 @@ DT_MAX = 1e6
 #: largest chunk (steps per CasADi call); :func:`default_chunk` shortens it for many targets.
 CHUNK = 32
 _BIG = 1e300  # stands for "no travel limit" inside the graph
+#: default ψ-stall stop: "view realized" once STALL_STEPS accepted steps in a row have not lowered ψ
+#: by a relative STALL_RTOL (the barrier keeps ψ off 0, see the module notes; 0 steps: off)
+STALL_STEPS = 50
+STALL_RTOL = 1e-3
 _START_TOL = 1e-9  # m: below margin + this, the start is checked by RealizationSpec.check_start
 
 
 # ------------------------------------------------------------------------------------- graphs
 def _scalars(q):
-    """Name the 17 scalar parameters (after the targets): ``p_o``, ``x_o`` and the entries of _PAR."""
+    """Name the 19 scalar parameters (after the targets): ``p_o``, ``x_o`` and the entries of _PAR."""
     out = {"p_o": q[0:3], "x_o": q[3:6]}
     for k, name in enumerate(_PAR[2:]):
         out[name] = q[6 + k]
@@ -117,7 +124,7 @@ def _build_pieces() -> tuple[ca.Function, ca.Function]:
 
     ``propose(s, q) -> (r_c, vec R_c, dt_eff, capped, attempt)`` and
     ``decide(s, q, dt_eff, capped, attempt, r_c, vec R_c, psi_hat_c, psi_c, margin_c, g_c, w_c) -> s_next``,
-    where ``q`` are the 17 scalar parameters and the ``*_c`` values come from the barrier core at the
+    where ``q`` are the 19 scalar parameters and the ``*_c`` values come from the barrier core at the
     candidate pose.
     """
     s = ca.SX.sym("s", NX)
@@ -133,10 +140,11 @@ def _build_pieces() -> tuple[ca.Function, ca.Function]:
     running = status == 0
     conv_g = gn < P["grad_tol"]
     realized = s[STATE["psi"]] < P["view_tol"]
+    stalled = ca.logic_and(P["stall_steps"] > 0, s[STATE["stall"]] >= P["stall_steps"])
     hit_iter = it >= P["max_iter"]
     remaining = P["max_travel"] - path
     no_travel = remaining <= 0
-    stop_now = ca.logic_or(ca.logic_or(conv_g, realized), ca.logic_or(hit_iter, no_travel))
+    stop_now = ca.logic_or(ca.logic_or(ca.logic_or(conv_g, realized), stalled), ca.logic_or(hit_iter, no_travel))
     attempt = ca.logic_and(running, ca.logic_not(stop_now))
     # 2.-3. travel cap (same direction, shorter step) and the candidate of the discretized flow (20)
     kg = K * ca.norm_2(g_r)
@@ -173,17 +181,23 @@ def _build_pieces() -> tuple[ca.Function, ca.Function]:
     )
     st_new = ca.if_else(
         ca.logic_not(running), status,
-        ca.if_else(conv_g, 1, ca.if_else(realized, 5, ca.if_else(hit_iter, 4, ca.if_else(no_travel, 3, st_attempt)))),
+        ca.if_else(conv_g, 1, ca.if_else(realized, 5, ca.if_else(stalled, 6, ca.if_else(
+            hit_iter, 4, ca.if_else(no_travel, 3, st_attempt))))),
     )
 
     def pick(new, old):
         return ca.if_else(accept, new, old)
+
+    # ψ-stall bookkeeping: an accepted step makes progress if it lowers ψ by more than stall_rtol
+    psi_ref, stall = s[STATE["psi_ref"]], s[STATE["stall"]]
+    progress = psi_c < psi_ref * (1 - P["stall_rtol"])
 
     s_new = ca.vertcat(
         pick(r_c, r), pick(vR_c, s[STATE["R"]]), dt_new, pick(path + step_len, path),
         pick(f_c, f), pick(psi_c, s[STATE["psi"]]), pick(m_c, s[STATE["margin"]]),
         pick(g_c, g_r), pick(w_c, w), pick(gn_c, gn),
         it + attempt, acc + accept, st_new, accept,
+        pick(ca.if_else(progress, psi_c, psi_ref), psi_ref), pick(ca.if_else(progress, 0, stall + 1), stall),
     )
     decide = ca.Function(
         "flow_decide", [s, q, dt_eff, capped, attempt, r_c, vR_c, f_c, psi_c, m_c, g_c, w_c], [s_new]
@@ -228,7 +242,7 @@ def _build_step(cam: StereoCamera, n: int) -> tuple[ca.Function, ca.Function]:
     z = ca.DM.zeros(1)
     init = ca.Function(
         f"flow_init_{n}", [pose, dt0, par],
-        [ca.vertcat(pose, dt0, z, f0, psi0, m0, g0, w0, gn0, z, z, z, z)], ["pose", "dt0", "par"], ["s"],
+        [ca.vertcat(pose, dt0, z, f0, psi0, m0, g0, w0, gn0, z, z, z, z, psi0, z)], ["pose", "dt0", "par"], ["s"],
     )
 
     r_c, vR_c, dt_eff, capped, attempt = propose(s, q)
@@ -349,6 +363,8 @@ def realize_flow(
     psi_tol: float = 1e-14,
     record: bool = False,
     view_tol: float = 0.0,
+    stall_steps: int = STALL_STEPS,
+    stall_rtol: float = STALL_RTOL,
     dt0: float | None = None,
     chunk: int | None = None,
     native: bool | None = None,
@@ -368,8 +384,12 @@ def realize_flow(
     record : also return the traces along the path (see ``extra``).
     view_tol : stop ("converged") once ψ (13) is below this (m²): the view is realized, as in
         the paper's "move until it is realized or the maximum distance is reached". 0 (default):
-        off. Without it the flow keeps descending ψ̂ after ψ has settled, drifting along ψ's family
-        of minimizers, until max_travel or max_iter (see the module notes).
+        off.
+    stall_steps, stall_rtol : stop ("converged") once ``stall_steps`` accepted steps in a row have
+        not lowered ψ by a relative ``stall_rtol`` (default 50 and 1e-3): ψ has settled at the floor
+        the barrier leaves (the view is realized as closely as ρ allows). ``stall_steps=0``: off;
+        the flow then keeps descending ψ̂ after ψ has settled, drifting along ψ's family of
+        minimizers, until max_travel or max_iter (see the module notes).
     dt0 : initial flow step Δt (default :data:`DT0`); ``extra["dt"]`` is the last one, a good
         ``dt0`` for a warm start in the next frame.
     chunk : steps per CasADi call (default :func:`default_chunk`; the Functions are built once
@@ -405,7 +425,9 @@ def realize_flow(
         ok_iter = False
     if not ok_iter:
         raise InputError(f"max_iter must be a non-negative integer, got {max_iter}")
-    for name, v in (("grad_tol", grad_tol), ("psi_tol", psi_tol), ("view_tol", view_tol)):
+    if not (float(stall_steps).is_integer() and stall_steps >= 0):
+        raise InputError(f"stall_steps must be a non-negative integer, got {stall_steps}")
+    for name, v in (("grad_tol", grad_tol), ("psi_tol", psi_tol), ("view_tol", view_tol), ("stall_rtol", stall_rtol)):
         if not (v >= 0 and math.isfinite(v)):
             raise InputError(f"{name} must be a finite number >= 0, got {v}")
     dt_init = DT0 if dt0 is None else float(dt0)
@@ -426,6 +448,7 @@ def realize_flow(
         q[0], q[1], q[2], q[3], q[4], q[5] = float(v[0]), float(v[1]), float(v[2]), float(o[0]), float(o[1]), float(o[2])
         q[6], q[7], q[8], q[9], q[10] = spec.rho, spec.gain, spec.margin, travel, float(grad_tol)
         q[11], q[12], q[13], q[14], q[15], q[16] = float(psi_tol), float(max_iter), GROW, SHRINK, DT_MAX, float(view_tol)
+        q[17], q[18] = float(stall_rtol), float(stall_steps)
         run.pose[:3] = spec.position
         np.copyto(run.rotation_view, spec.rotation)
         run.dt0[0] = dt_init

@@ -161,7 +161,7 @@ def test_barrier_value_matches_numpy_and_is_blind_behind_the_camera():
 # ------------------------------------------------------------------------------------ the flow
 def test_rotation_stays_orthonormal_after_thousands_of_steps():
     spec = centroid_spec(11)
-    res = realize_flow(spec, max_iter=6000, psi_tol=0.0, grad_tol=0.0, record=True)
+    res = realize_flow(spec, max_iter=6000, psi_tol=0.0, grad_tol=0.0, stall_steps=0, record=True)
     assert res.status == "max_iter" and res.iterations == 6000
     assert res.extra["accepted"] > 2000
     Rs = res.extra["trace_rotation"]
@@ -280,7 +280,7 @@ def test_fixed_step_jumps_behind_the_camera_but_the_flow_does_not():
 def test_travel_limit():
     spec = realizable(4)
     for limit in (0.005, 0.0333):
-        res = realize_flow(spec, max_travel=limit, record=True)
+        res = realize_flow(spec, max_travel=limit, stall_steps=0, record=True)
         assert res.status == "travel_limit" and res.success
         assert res.extra["path_length"] <= limit + 1e-12
         assert res.extra["path_length"] == pytest.approx(limit, abs=1e-12)
@@ -288,7 +288,7 @@ def test_travel_limit():
         assert np.all(res.extra["trace_path"] <= limit + 1e-12)
         _check_path(spec, res)
     # without the cap the same flow goes further
-    free = realize_flow(spec, max_iter=2000)
+    free = realize_flow(spec, max_iter=2000, stall_steps=0)
     assert free.extra["path_length"] > 0.0333
     # zero travel: nothing moves
     res0 = realize_flow(spec, max_travel=0.0)
@@ -315,11 +315,11 @@ def test_statuses_and_extra():
 
 def test_view_tol_stops_when_the_view_is_realized():
     spec = realizable(4)
-    full = realize_flow(spec, max_travel=0.0333, record=True)
+    full = realize_flow(spec, max_travel=0.0333, stall_steps=0, record=True)
     tp = full.extra["trace_psi"]
     k = int(np.argmax(tp < 1e-6))  # first accepted step with ψ < 1e-6 on the same path
     assert 0 < k < len(tp) - 1
-    res = realize_flow(spec, max_travel=0.0333, view_tol=1e-6)
+    res = realize_flow(spec, max_travel=0.0333, view_tol=1e-6, stall_steps=0)
     assert res.status == "converged" and "view" in res.extra["stop"] and res.success
     assert res.psi < 1e-6
     assert res.extra["accepted"] == k  # stopped right there, before the budget was used up
@@ -332,10 +332,39 @@ def test_view_tol_stops_when_the_view_is_realized():
     assert res0.status == "converged" and res0.iterations == 0
 
 
+def test_stall_rule_stops_when_psi_has_settled():
+    """Default stop: 50 accepted steps without a 0.1% decrease of ψ. On the same path as the
+    drifting flow (stall off), it stops at the step where that first holds, with ψ below 0.1% of its
+    start value and within a factor 2 of the lowest ψ the drifting flow ever reaches (ψ wobbles at
+    its floor while the flow drifts), having used less of the travel budget."""
+    spec = realizable(4)
+    full = realize_flow(spec, max_travel=0.0333, stall_steps=0, record=True)
+    res = realize_flow(spec, max_travel=0.0333)
+    assert res.status == "converged" and "stalled" in res.extra["stop"] and res.success
+    k = res.extra["accepted"]
+    assert np.allclose(res.position, full.extra["trace_position"][k], atol=1e-15, rtol=0)
+    tp = full.extra["trace_psi"]
+    ref = tp[0]
+    stall, first = 0, None
+    for j in range(1, len(tp)):  # the rule, replayed on the recorded trace
+        if tp[j] < ref * (1 - 1e-3):
+            ref, stall = tp[j], 0
+        else:
+            stall += 1
+        if stall >= 50:
+            first = j
+            break
+    assert first == k
+    assert res.psi <= 1e-3 * tp[0] and res.psi <= 2 * tp.min()
+    assert res.extra["path_length"] < full.extra["path_length"]
+    with pytest.raises(InputError, match="stall_steps"):
+        realize_flow(spec, stall_steps=-1)
+
+
 def test_warm_dt_and_chunk_size_do_not_change_the_path():
     spec = realizable(6)
-    a = realize_flow(spec, max_iter=700)
-    b = realize_flow(spec, max_iter=700, chunk=8)
+    a = realize_flow(spec, max_iter=700, stall_steps=0)
+    b = realize_flow(spec, max_iter=700, stall_steps=0, chunk=8)
     assert a.iterations == b.iterations == 700
     assert np.allclose(a.position, b.position, atol=1e-14, rtol=0)
     c = realize_flow(spec, max_iter=700, dt0=a.extra["dt"])
@@ -356,7 +385,7 @@ def test_native_and_virtual_machine_agree():
 def test_many_targets_use_the_mapped_kernel():
     n = 60
     spec = centroid_spec(21, n=n)
-    res = realize_flow(spec, max_iter=300, record=True)
+    res = realize_flow(spec, max_iter=300, stall_steps=0, record=True)
     assert res.success and res.iterations == 300
     _check_path(spec, res)
 
