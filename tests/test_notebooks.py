@@ -25,4 +25,5 @@ def test_notebook_runs(path, tmp_path, monkeypatch):
 
 def test_notebooks_exist():
     names = {p.name for p in NOTEBOOKS}
-    assert "04_covariance_model.ipynb" in names
+    assert {"01_single_instance.ipynb", "02_barrier_vs_nlp.ipynb", "03_paper_reproduction.ipynb",
+            "04_covariance_model.ipynb"} <= names
