@@ -389,6 +389,28 @@ def add_compare_parser(sub) -> None:
     p.set_defaults(func=_cmd_compare)
 
 
+# ------------------------------------------------------------------------------------------ bench
+def add_bench_parser(sub) -> None:
+    def cmd(args) -> int:
+        from mnbv_opt.bench import command
+
+        return command(args)
+
+    p = sub.add_parser(
+        "bench",
+        help="benchmark the hot paths against NumPy, SLSQP and pymanopt peers",
+        description="Time the relative next best view, both realizations, one frame of the hybrid loop, Monte "
+        "Carlo throughput and the frame's cost against n, with the peers, in this process (medians and "
+        "10th-90th percentiles); the issue's targets pass or fail.",
+    )
+    # the options of mnbv_opt.bench.add_arguments (not imported here: a light start-up for other commands)
+    p.add_argument("--quick", action="store_true", help="few repetitions and tiny runs (well under a minute)")
+    p.add_argument("--json", action="store_true", help="print one JSON object (times in seconds) and nothing else")
+    p.add_argument("--full-study", action="store_true",
+                   help="measure the whole study (2 objectives x 100 runs, 2 workers) instead of extrapolating it")
+    p.set_defaults(func=cmd)
+
+
 # ----------------------------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="mnbv", description="mobile Next-Best-View for stereo localization")
@@ -396,6 +418,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_demo_parser(sub)
     add_solve_parser(sub)
     add_compare_parser(sub)
+    add_bench_parser(sub)
     from mnbv_opt.cli_simulate import add_simulate_parsers  # simulate, reproduce
 
     add_simulate_parsers(sub)
