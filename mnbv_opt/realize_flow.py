@@ -85,13 +85,13 @@ _STATUS_DETAIL = {
     3: "camera path reached max_travel",
     4: "iteration cap reached",
     5: "psi below view_tol (view realized)",
-    6: "psi stalled (view realized as closely as the barrier allows)",
+    6: "stalled: neither psi nor psi_hat improving (view realized as closely as the barrier allows)",
 }
 
 # parameter vector after the 3n target coordinates
 _PAR = ("p_o", "x_o", "rho", "gain", "margin", "max_travel", "grad_tol", "psi_tol", "max_iter",
-        "grow", "shrink", "dt_max", "view_tol", "stall_rtol", "stall_steps")
-_NPAR = 19
+        "grow", "shrink", "dt_max", "view_tol", "stall_rtol", "stall_steps", "stall_hat_rtol")
+_NPAR = 20
 
 #: default step control: initial Δt, growth on acceptance, shrink on rejection, Δt cap. On
 #: Olympic-like instances grow 1.2 / shrink 0.2 reaches a 3.33 cm travel limit in ~30% fewer steps
@@ -103,16 +103,21 @@ DT_MAX = 1e6
 #: largest chunk (steps per CasADi call); :func:`default_chunk` shortens it for many targets.
 CHUNK = 32
 _BIG = 1e300  # stands for "no travel limit" inside the graph
-#: default ψ-stall stop: "view realized" once STALL_STEPS accepted steps in a row have not lowered ψ
-#: by a relative STALL_RTOL (the barrier keeps ψ off 0, see the module notes; 0 steps: off)
+#: default stall stop: "view realized as closely as the barrier allows" once STALL_STEPS accepted
+#: steps in a row have neither lowered ψ by a relative STALL_RTOL (since the last step that did) nor
+#: lowered ψ̂ by a relative STALL_HAT_RTOL (in that step). The barrier keeps ψ off 0 and, past
+#: that point, the flow only drifts along ψ's minimizers with ψ̂ falling by ~1e-7 per step; on a
+#: field-of-view-binding instance ψ rises while ψ̂ still falls fast, so the flow goes on until ψ̂
+#: settles (see the module notes; 0 steps: off).
 STALL_STEPS = 50
 STALL_RTOL = 1e-3
+STALL_HAT_RTOL = 1e-5
 _START_TOL = 1e-9  # m: below margin + this, the start is checked by RealizationSpec.check_start
 
 
 # ------------------------------------------------------------------------------------- graphs
 def _scalars(q):
-    """Name the 19 scalar parameters (after the targets): ``p_o``, ``x_o`` and the entries of _PAR."""
+    """Name the 20 scalar parameters (after the targets): ``p_o``, ``x_o`` and the entries of _PAR."""
     out = {"p_o": q[0:3], "x_o": q[3:6]}
     for k, name in enumerate(_PAR[2:]):
         out[name] = q[6 + k]
@@ -124,7 +129,7 @@ def _build_pieces() -> tuple[ca.Function, ca.Function]:
 
     ``propose(s, q) -> (r_c, vec R_c, dt_eff, capped, attempt)`` and
     ``decide(s, q, dt_eff, capped, attempt, r_c, vec R_c, psi_hat_c, psi_c, margin_c, g_c, w_c) -> s_next``,
-    where ``q`` are the 19 scalar parameters and the ``*_c`` values come from the barrier core at the
+    where ``q`` are the 20 scalar parameters and the ``*_c`` values come from the barrier core at the
     candidate pose.
     """
     s = ca.SX.sym("s", NX)
@@ -188,9 +193,10 @@ def _build_pieces() -> tuple[ca.Function, ca.Function]:
     def pick(new, old):
         return ca.if_else(accept, new, old)
 
-    # ψ-stall bookkeeping: an accepted step makes progress if it lowers ψ by more than stall_rtol
+    # stall bookkeeping: an accepted step makes progress if it lowers ψ by more than stall_rtol
+    # (relative to the last such step) or ψ̂ by more than stall_hat_rtol (relative, this step)
     psi_ref, stall = s[STATE["psi_ref"]], s[STATE["stall"]]
-    progress = psi_c < psi_ref * (1 - P["stall_rtol"])
+    progress = ca.logic_or(psi_c < psi_ref * (1 - P["stall_rtol"]), dec > P["stall_hat_rtol"] * ca.fabs(f))
 
     s_new = ca.vertcat(
         pick(r_c, r), pick(vR_c, s[STATE["R"]]), dt_new, pick(path + step_len, path),
@@ -365,6 +371,7 @@ def realize_flow(
     view_tol: float = 0.0,
     stall_steps: int = STALL_STEPS,
     stall_rtol: float = STALL_RTOL,
+    stall_hat_rtol: float = STALL_HAT_RTOL,
     dt0: float | None = None,
     chunk: int | None = None,
     native: bool | None = None,
@@ -385,9 +392,10 @@ def realize_flow(
     view_tol : stop ("converged") once ψ (13) is below this (m²): the view is realized, as in
         the paper's "move until it is realized or the maximum distance is reached". 0 (default):
         off.
-    stall_steps, stall_rtol : stop ("converged") once ``stall_steps`` accepted steps in a row have
-        not lowered ψ by a relative ``stall_rtol`` (default 50 and 1e-3): ψ has settled at the floor
-        the barrier leaves (the view is realized as closely as ρ allows). ``stall_steps=0``: off;
+    stall_steps, stall_rtol, stall_hat_rtol : stop ("converged") once ``stall_steps`` accepted steps
+        in a row have neither lowered ψ by a relative ``stall_rtol`` nor ψ̂ by a relative
+        ``stall_hat_rtol`` per step (defaults 50, 1e-3, 1e-5): ψ has settled at the floor the
+        barrier leaves and ψ̂ only creeps (the view is realized as closely as ρ allows). ``stall_steps=0``: off;
         the flow then keeps descending ψ̂ after ψ has settled, drifting along ψ's family of
         minimizers, until max_travel or max_iter (see the module notes).
     dt0 : initial flow step Δt (default :data:`DT0`); ``extra["dt"]`` is the last one, a good
@@ -427,7 +435,8 @@ def realize_flow(
         raise InputError(f"max_iter must be a non-negative integer, got {max_iter}")
     if not (float(stall_steps).is_integer() and stall_steps >= 0):
         raise InputError(f"stall_steps must be a non-negative integer, got {stall_steps}")
-    for name, v in (("grad_tol", grad_tol), ("psi_tol", psi_tol), ("view_tol", view_tol), ("stall_rtol", stall_rtol)):
+    for name, v in (("grad_tol", grad_tol), ("psi_tol", psi_tol), ("view_tol", view_tol), ("stall_rtol", stall_rtol),
+                    ("stall_hat_rtol", stall_hat_rtol)):
         if not (v >= 0 and math.isfinite(v)):
             raise InputError(f"{name} must be a finite number >= 0, got {v}")
     dt_init = DT0 if dt0 is None else float(dt0)
@@ -448,7 +457,7 @@ def realize_flow(
         q[0], q[1], q[2], q[3], q[4], q[5] = float(v[0]), float(v[1]), float(v[2]), float(o[0]), float(o[1]), float(o[2])
         q[6], q[7], q[8], q[9], q[10] = spec.rho, spec.gain, spec.margin, travel, float(grad_tol)
         q[11], q[12], q[13], q[14], q[15], q[16] = float(psi_tol), float(max_iter), GROW, SHRINK, DT_MAX, float(view_tol)
-        q[17], q[18] = float(stall_rtol), float(stall_steps)
+        q[17], q[18], q[19] = float(stall_rtol), float(stall_steps), float(stall_hat_rtol)
         run.pose[:3] = spec.position
         np.copyto(run.rotation_view, spec.rotation)
         run.dt0[0] = dt_init

@@ -332,33 +332,55 @@ def test_view_tol_stops_when_the_view_is_realized():
     assert res0.status == "converged" and res0.iterations == 0
 
 
-def test_stall_rule_stops_when_psi_has_settled():
-    """Default stop: 50 accepted steps without a 0.1% decrease of ψ. On the same path as the
-    drifting flow (stall off), it stops at the step where that first holds, with ψ below 0.1% of its
-    start value and within a factor 2 of the lowest ψ the drifting flow ever reaches (ψ wobbles at
-    its floor while the flow drifts), having used less of the travel budget."""
+def _replay_stall(tp, th, steps=50, rtol=1e-3, hat_rtol=1e-5):
+    """The default stall rule replayed on recorded traces of ψ and ψ̂: the first accepted step at
+    which ``steps`` accepted steps in a row lowered neither ψ (by rtol, relative to the last step
+    that did) nor ψ̂ (by hat_rtol, relative, in the step)."""
+    ref, stall = tp[0], 0
+    for j in range(1, len(tp)):
+        if tp[j] < ref * (1 - rtol) or th[j - 1] - th[j] > hat_rtol * abs(th[j - 1]):
+            if tp[j] < ref * (1 - rtol):
+                ref = tp[j]
+            stall = 0
+        else:
+            stall += 1
+        if stall >= steps:
+            return j
+    return None
+
+
+def test_stall_rule_stops_when_the_view_has_settled():
+    """Default stop on a realizable instance: ψ has settled at the barrier's floor and ψ̂ only
+    creeps. On the same path as the drifting flow (stall off) it stops exactly where the rule,
+    replayed on the recorded traces, first holds, with ψ below 0.1% of its start and within a
+    factor 2 of the lowest ψ the drifting flow ever reaches, having used less travel."""
     spec = realizable(4)
     full = realize_flow(spec, max_travel=0.0333, stall_steps=0, record=True)
     res = realize_flow(spec, max_travel=0.0333)
     assert res.status == "converged" and "stalled" in res.extra["stop"] and res.success
     k = res.extra["accepted"]
     assert np.allclose(res.position, full.extra["trace_position"][k], atol=1e-15, rtol=0)
-    tp = full.extra["trace_psi"]
-    ref = tp[0]
-    stall, first = 0, None
-    for j in range(1, len(tp)):  # the rule, replayed on the recorded trace
-        if tp[j] < ref * (1 - 1e-3):
-            ref, stall = tp[j], 0
-        else:
-            stall += 1
-        if stall >= 50:
-            first = j
-            break
-    assert first == k
+    tp, th = full.extra["trace_psi"], full.extra["trace_psi_hat"]
+    assert _replay_stall(tp, th) == k
     assert res.psi <= 1e-3 * tp[0] and res.psi <= 2 * tp.min()
     assert res.extra["path_length"] < full.extra["path_length"]
     with pytest.raises(InputError, match="stall_steps"):
         realize_flow(spec, stall_steps=-1)
+
+
+def test_stall_rule_waits_for_the_barrier_on_binding_instances():
+    """On a field-of-view-binding instance ψ rises from the first step (the barrier pulls the
+    targets inward) while ψ̂ falls fast: the stall rule must not stop there, but once ψ̂ has settled
+    to within 1e-3 (relative) of the value the flow reaches without it."""
+    spec = binding(2)
+    free = realize_flow(spec, stall_steps=0, record=True)
+    assert free.status == "converged"
+    th = free.extra["trace_psi_hat"]
+    res = realize_flow(spec)
+    assert res.extra["accepted"] > 100
+    assert res.psi_hat - free.psi_hat <= 1e-3 * free.psi_hat
+    assert res.psi_hat >= free.psi_hat - 1e-15
+    assert th[0] - res.psi_hat >= 0.99 * (th[0] - free.psi_hat)
 
 
 def test_warm_dt_and_chunk_size_do_not_change_the_path():
