@@ -331,10 +331,35 @@ def realize_nlp(
     ``active_constraints`` (targets whose smallest slack is within ``ACTIVE_TOL`` = 1e-5 m of the
     margin), ``build_seconds`` (graph construction, once per (camera, n)), ``return_status``.
 
+    Guard: the start pose is feasible, so a solution with a larger ψ than the start's is a poor
+    local answer (seen with ``mu_strategy = adaptive`` on binding instances, after a long excursion).
+    Then the NLP is solved once more cold from the current pose with ``mu_strategy = monotone`` and
+    the better valid answer is returned (``extra["retried"] = True``; ``iterations`` and ``seconds``
+    add up both solves).
+
     Raises :class:`~mnbv_opt.errors.InputError` if a target is outside the view at the start
     (``spec.check_start()``). A failed solve is returned with ``success = False``, never raised.
     """
     spec.check_start()
+    res = _solve_once(spec, warm, motion_weight, ipopt_options, tol)
+    psi_start = evaluate(spec, spec.position, spec.rotation)[0]
+    if res.success and res.psi > psi_start * (1 + 1e-9) + 1e-14:
+        opts = dict(ipopt_options or {})
+        opts["mu_strategy"] = "monotone"
+        opts.pop("ipopt.mu_strategy", None)
+        alt = _solve_once(spec, None, motion_weight, opts, tol)
+        better = alt if (alt.success and alt.psi < res.psi) else res
+        better.iterations = res.iterations + alt.iterations
+        better.seconds = res.seconds + alt.seconds
+        better.extra["retried"] = True
+        better.message += f" (retried cold with mu_strategy=monotone: ψ {res.psi:.3e} -> {alt.psi:.3e})"
+        return better
+    res.extra["retried"] = False
+    return res
+
+
+def _solve_once(spec, warm, motion_weight, ipopt_options, tol) -> Realization:
+    """One Ipopt solve of the realization NLP (see :func:`realize_nlp`)."""
     motion_weight = float(motion_weight)
     if not (np.isfinite(motion_weight) and motion_weight >= 0):
         raise InputError(f"motion_weight must be >= 0, got {motion_weight}")

@@ -220,3 +220,22 @@ def test_slsqp_jacobians_match_finite_differences():
     np.testing.assert_allclose(np.minimum(g[:, 0], g[:, 1]), s[:, 0] - 0.01, atol=1e-12)
     np.testing.assert_allclose(np.minimum(g[:, 2], g[:, 3]), s[:, 1] - 0.01, atol=1e-12)
     np.testing.assert_allclose(g[:, 4], s[:, 2] - 0.01, atol=1e-12)
+
+
+def test_guard_against_a_local_answer_worse_than_the_start():
+    """Random binding instance #22 of seed 0 (as in notebook 02): Ipopt with mu_strategy=adaptive
+    returns, with Solve_Succeeded, a pose metres away whose ψ is 4x the start's; the guard re-solves
+    with mu_strategy=monotone and returns a valid pose with ψ below the start's."""
+    from mnbv_opt.problem import random_problem, solve
+
+    rng = np.random.default_rng(0)
+    for i in range(100):
+        random_problem(rng, kind="easy", name=f"easy-{i:03d}")
+    for i in range(23):
+        p = random_problem(rng, kind="binding", name=f"binding-{i:03d}")
+    res = solve(p, "nlp")
+    nlp = res.results["nlp"]
+    psi_start = evaluate(res.spec, res.spec.position, res.spec.rotation)[0]
+    assert nlp.extra["retried"] and nlp.success
+    assert nlp.psi < psi_start
+    assert nlp.min_fov_margin >= -1e-9
