@@ -478,7 +478,9 @@ def realize_flow(
             s[:] = S[-1]
         s = s.copy()
     code = int(s[i_status])
-    seconds = time.perf_counter() - t_start
+    # the one-off construction of the compiled Functions (first use of this camera and n in the
+    # process) is reported in extra["build_seconds"], not in the realization's time
+    seconds = time.perf_counter() - t_start - (run.build_seconds if built else 0.0)
 
     R = s[STATE["R"]].reshape(3, 3, order="F").copy()
     psi, psi_hat, margin = float(s[STATE["psi"]]), float(s[STATE["psi_hat"]]), float(s[STATE["margin"]])
