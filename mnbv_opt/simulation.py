@@ -21,6 +21,14 @@ One frame k (time ``t_k = k / fps``), camera at ``(r_k, R_k)``:
    then clipped to the travel limit (:func:`clip_motion`). A failed realization keeps the pose and
    is counted. The pose reached is ``(r_{k+1}, R_{k+1})``; the targets move on.
 
+   When the current pose already violates the margin for the new predictions (targets drift
+   outward between frames): the flow, which must start inside its margin, gets
+   ``min(m, s/2)`` with s the current smallest slack (its barrier then pushes the targets back in);
+   the NLP keeps m as a hard constraint from the infeasible start, and its goal is the objective's
+   current relative position instead of the next best view (restore the margin first, chase the
+   view later); if that fails too, ``s/2``. Targets whose predictions are already outside the
+   current view are left out of the realization (they are lost; their filters keep predicting).
+
 The camera's start: a uniformly random point of the scenario's start sphere, oriented toward the
 targets' centroid (:func:`~mnbv_opt.io.look_at_rotation`); a start that does not see every target
 with ``start.min_slack`` to spare is resampled (the number of tries is recorded).
@@ -92,38 +100,36 @@ def observe(camera, r, R, X):
     f, b, w = camera.focal, camera.baseline, camera.width
     P = (X - r) @ R
     x, yy, z = P[:, 0], P[:, 1], P[:, 2]
-    ax, ay = np.abs(x), np.abs(yy)
-    s0 = (w * z - b * f) / (2 * f) - ax
-    s1 = w * z / (2 * f) - ay
+    s0 = (w * z - b * f) / (2 * f) - np.abs(x)
+    s1 = w * z / (2 * f) - np.abs(yy)
     s2 = z - b * f / w
     slack = np.minimum(np.minimum(s0, s1), s2)
     vis = (s0 >= 0) & (s1 >= 0) & (s2 > 0)
-    zs = np.where(vis, z, 1.0)
-    xl = np.rint(f * (x + b / 2) / zs)
-    xr = np.rint(f * (x - b / 2) / zs)
-    yp = np.rint(f * yy / zs)
+    everyone = bool(vis.all())
+    inv = f / (z if everyone else np.where(vis, z, 1.0))
+    px = np.rint(np.column_stack([(x + b / 2) * inv, (x - b / 2) * inv, yy * inv]))  # quantize
+    xl, xr, yp = px[:, 0], px[:, 1], px[:, 2]
     d = xl - xr
-    vis &= d > 0
-    d = np.where(vis, d, 1.0)
+    if not (everyone and np.all(d > 0)):
+        vis &= d > 0
+        d = np.where(vis, d, 1.0)
+    # triangulation (1) and J Q Jᵀ with J = (b/d²) [[-xr, xl, 0], [-y, y, d], [-f, f, 0]], Q = σ² I
+    bd = b / d
+    p_hat = np.column_stack([bd * (xl + xr) / 2, bd * yp, bd * f])
+    sx = xl + xr
     n = X.shape[0]
-    p_hat = np.empty((n, 3))
-    p_hat[:, 0] = b * (xl + xr) / (2 * d)
-    p_hat[:, 1] = b * yp / d
-    p_hat[:, 2] = b * f / d
-    d2 = d * d
-    J = np.zeros((n, 3, 3))
-    J[:, 0, 0] = -b * xr / d2
-    J[:, 0, 1] = b * xl / d2
-    J[:, 1, 0] = -b * yp / d2
-    J[:, 1, 1] = b * yp / d2
-    J[:, 1, 2] = b / d
-    J[:, 2, 0] = -b * f / d2
-    J[:, 2, 1] = b * f / d2
-    RJ = R @ J
-    S = RJ @ camera.Q @ np.swapaxes(RJ, 1, 2)
+    M = np.empty((n, 3, 3))
+    M[:, 0, 0] = xl * xl + xr * xr
+    M[:, 0, 1] = M[:, 1, 0] = yp * sx
+    M[:, 0, 2] = M[:, 2, 0] = f * sx
+    M[:, 1, 1] = 2 * yp * yp + d * d
+    M[:, 1, 2] = M[:, 2, 1] = 2 * f * yp
+    M[:, 2, 2] = 2 * f * f
+    c2 = camera.pixel_sigma**2 * (bd / d) ** 2
+    S = (R @ M @ R.T) * c2[:, None, None]
     y = p_hat @ R.T + r
-    hidden = ~vis
-    if hidden.any():
+    if not vis.all():
+        hidden = ~vis
         y[hidden] = 0.0
         S[hidden] = np.eye(3)
     return y, S, vis, slack
@@ -413,8 +419,11 @@ def simulate_run(
                             code = ST_FAILED
                     else:
                         m = m_want
+                        # safety first: while the margin is violated, hold the objective's current
+                        # relative position (ψ = 0 here) and let the NLP only restore the margin
+                        goal = view if s_min > m_want else p_start
                         r_new, R_new, code, warm = _realize_nlp_step(
-                            realize_nlp, cam, r, R, Xp[keep], prior.position, view, scn, m, s_min, travel_limit, warm
+                            realize_nlp, cam, r, R, Xp[keep], prior.position, goal, scn, m, s_min, travel_limit, warm
                         )
                         if code == ST_FAILED and s_min <= m_want:
                             m = 0.5 * s_min  # the margin cannot be restored: keep what is left

@@ -5,7 +5,6 @@ import json
 
 import numpy as np
 import pytest
-from conftest import random_rotation, random_spd
 
 from mnbv_opt.camera import paper_camera
 from mnbv_opt.errors import InputError
@@ -23,6 +22,8 @@ from mnbv_opt.simulation import (
     safety_margin,
     simulate_run,
 )
+
+from conftest import random_rotation, random_spd
 
 FRAMES = 24  # 0.8 s of flight
 
@@ -76,13 +77,12 @@ def test_fast_filter_equals_the_reference(rng):
         f = u1
 
 
-def test_safety_margin_and_clip_motion(scn, rng):
+def test_safety_margin_and_clip_motion(scn):
     C = np.stack([np.diag([4e-4, 1e-4, 1e-4]), np.diag([1e-4, 9e-4, 1e-4])])
     assert safety_margin(scn, C) == pytest.approx(3 * 0.03 + scn.margin_floor)
     cam = scn.camera
     X = np.array([[0.0, 0.0, 1.5], [0.3, 0.1, 1.6]])
     spec = RealizationSpec(cam, np.zeros(3), np.eye(3), X, X[0], [0, 0, 1.0], margin=0.01)
-    R1 = random_rotation(np.random.default_rng(3))
     from mnbv_opt.io import look_at_rotation
 
     r1 = np.array([0.5, 0.0, 0.2])
