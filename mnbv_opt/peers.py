@@ -101,6 +101,7 @@ def numpy_realize_flow(
     view_tol: float = 0.0,
     stall_steps: int = rf.STALL_STEPS,
     stall_rtol: float = rf.STALL_RTOL,
+    stall_hat_rtol: float = rf.STALL_HAT_RTOL,
     dt0: float | None = None,
 ) -> Realization:
     """The barrier flow (20) step by step in NumPy/SciPy with the step control of the compiled flow."""
@@ -136,7 +137,8 @@ def numpy_realize_flow(
         if m_c > spec.margin and dec > 0:
             acc += 1
             path += float(np.linalg.norm(r_c - r))
-            if psi_c < psi_ref * (1 - stall_rtol):
+            # as the compiled step: progress (ψ down by stall_rtol or ψ̂ by stall_hat_rtol) resets both
+            if psi_c < psi_ref * (1 - stall_rtol) or dec > stall_hat_rtol * abs(f):
                 psi_ref, stall = psi_c, 0
             else:
                 stall += 1

@@ -228,3 +228,14 @@ def test_pymanopt_peer_stops_at_the_cost_target():
     out = pymanopt_realize(spec, max_iterations=2000, cost_target=target)
     assert out.status == "cost_target reached" and out.psi_hat <= target and out.success
     assert out.extra["cost_evaluations"] > 0
+
+
+def test_numpy_peer_frame_takes_the_same_flow_steps():
+    """The frame peer solves the same problems: from the same saved states its NumPy flow takes the
+    compiled flow's steps."""
+    scn = bench.olympic_scenario()
+    T, saved = bench._frame_states(scn, "supremum", 14, peers_at=(6, 12))
+    X = scn.truth(14)
+    for k in (6, 12):
+        peer = bench._peer_frame(scn, "supremum", k, saved[k], X)
+        assert peer["flow_steps"] == T["flow_steps"][k - 1]
