@@ -738,7 +738,7 @@ def format_report(res: dict) -> str:
 
     tg = res.get("targets")
     if tg:
-        lines += ["", "Targets"]
+        lines += ["", "Targets" + (" (a --quick run: tiny samples, indicative only)" if res.get("quick") else "")]
         rows = []
         for t in tg:
             v = fmt_time(t["value"]) if t["unit"] == "s" else (f"{t['value']:.1f}x" if t["unit"] == "x" else f"{100 * t['value']:.0f}%")
