@@ -112,6 +112,18 @@ class Table:
             raise InputError(f"{self.where}: unknown key{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))}")
 
 
+def bundled_dir() -> Path:
+    """The bundled ``problems/`` folder: next to the package in a source checkout (or an editable
+    install), else where a regular install put the data files (``<prefix>/share/mnbv-opt/problems``),
+    else ``./problems``. When none exists, the source-checkout path (so that errors name it)."""
+    here = Path(__file__).resolve().parent
+    cands = (here.parent / "problems", Path(sys.prefix) / "share" / "mnbv-opt" / "problems", Path.cwd() / "problems")
+    for cand in cands:
+        if cand.is_dir() and any(cand.glob("*.toml")):
+            return cand
+    return cands[0]
+
+
 def look_at_rotation(position, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     """Rotation whose third column (the camera's +z, range) points from ``position`` to ``target``.
 

@@ -35,7 +35,7 @@ import numpy as np
 from mnbv_opt.camera import StereoCamera, paper_camera
 from mnbv_opt.checks import as_rotation, as_spd
 from mnbv_opt.errors import InputError, SolverError
-from mnbv_opt.io import Table, load_toml, look_at_rotation
+from mnbv_opt.io import Table, bundled_dir, load_toml, look_at_rotation
 from mnbv_opt.objectives import OBJECTIVES, ObjectivePrior, objective_prior
 from mnbv_opt.realization import Realization, RealizationSpec, evaluate
 from mnbv_opt.relative import NBVResult, next_best_view
@@ -47,7 +47,7 @@ METHODS = ("barrier", "nlp")
 DEFAULT_MAX_TRAVEL = 1.0 / 30.0
 
 #: the problems/ directory bundled next to the package (repository root)
-PROBLEMS_DIR = Path(__file__).resolve().parent.parent / "problems"
+PROBLEMS_DIR = bundled_dir()  # the bundled problems/ folder (see mnbv_opt.io.bundled_dir)
 
 # option tables: key -> kind ("int" | "nonneg" | "posfloat")
 _BARRIER_KEYS = {"max_iter": "int", "grad_tol": "nonneg", "psi_tol": "nonneg", "max_travel": "nonneg",

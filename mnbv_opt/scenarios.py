@@ -30,7 +30,7 @@ import numpy as np
 from mnbv_opt.camera import StereoCamera
 from mnbv_opt.errors import InputError
 from mnbv_opt.filter import PROCESS_NOISE, MotionModel
-from mnbv_opt.io import Table, load_toml
+from mnbv_opt.io import Table, bundled_dir, load_toml
 from mnbv_opt.objectives import OBJECTIVES
 from mnbv_opt.symbolic import CRITERIA
 
@@ -276,12 +276,11 @@ def load_scenario(path) -> Scenario:
 
 
 def problems_dir() -> Path:
-    """The bundled ``problems/`` directory (next to the package in a source checkout, else ./problems)."""
-    here = Path(__file__).resolve().parent
-    for cand in (here.parent / "problems", here / "problems", Path.cwd() / "problems"):
-        if cand.is_dir():
-            return cand
-    raise InputError("cannot find the bundled problems/ directory")
+    """The bundled ``problems/`` directory (:func:`mnbv_opt.io.bundled_dir`)."""
+    d = bundled_dir()
+    if not d.is_dir():
+        raise InputError(f"cannot find the bundled problems/ directory (looked at {d})")
+    return d
 
 
 def bundled_scenario(name: str = "olympic_rings") -> Scenario:
