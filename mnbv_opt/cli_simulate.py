@@ -10,11 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
-#: the paper's reported figures (Section V)
-PAPER = {
-    "error_bound_m": 0.015,
-    "correlation": {"centroid": 0.98, "supremum": 0.90},
-}
+from mnbv_opt.results import PAPER, paper_verdicts
 
 
 def _positive_int(s: str) -> int:
@@ -114,24 +110,7 @@ def format_table(summary: dict, paper: bool = False) -> str:
 
 
 def _claims(summary: dict) -> list[str]:
-    bound = PAPER["error_bound_m"]
-    obj = summary["objectives"]
-    lines = []
-    for o, s in obj.items():
-        ok = s["mean_error_m"] < bound
-        lines.append(f"  {o}: mean error after warm-up {100 * s['mean_error_m']:.2f} cm "
-                     f"{'<' if ok else '>='} {100 * bound:.1f} cm (paper: < 1.5 cm) -> {'reached' if ok else 'NOT reached'}")
-    viol = sum(s["fov_violations"] for s in obj.values())
-    lines.append(f"  field-of-view violations over all runs and objectives: {viol} (paper: targets remained in view)")
-    if "centroid" in obj and "supremum" in obj:
-        c, s = obj["centroid"]["mean_trace_m2"], obj["supremum"]["mean_trace_m2"]
-        lines.append(f"  mean trace after warm-up: centroid {1e4 * c:.3f} cm², supremum {1e4 * s:.3f} cm² "
-                     f"-> {'centroid lower (as the paper)' if c < s else 'supremum lower (paper: centroid lower)'}")
-        gc = obj["centroid"]["max_error_m"] - obj["centroid"]["mean_error_m"]
-        gs = obj["supremum"]["max_error_m"] - obj["supremum"]["mean_error_m"]
-        lines.append(f"  max - mean error after warm-up: centroid {100 * gc:.2f} cm, supremum {100 * gs:.2f} cm "
-                     f"-> {'supremum smaller (as the paper)' if gs < gc else 'centroid smaller (paper: supremum smaller)'}")
-    return lines
+    return ["  " + line for line in paper_verdicts(summary)]
 
 
 def cmd_simulate(args) -> int:

@@ -175,3 +175,36 @@ def load_study(out_dir) -> tuple[dict, dict]:
         with np.load(out / f"{o}.npz") as z:
             arrays[o] = {k: z[k] for k in z.files}
     return summary, arrays
+
+
+#: the paper's Section V numbers the study is compared with
+PAPER = {
+    "error_bound_m": 0.015,
+    "correlation": {"centroid": 0.98, "supremum": 0.90},
+}
+
+
+def paper_verdicts(summary: dict) -> list[str]:
+    """One line per claim of the paper's Section V: does this study's summary agree?"""
+    obj = summary["objectives"]
+    bound = PAPER["error_bound_m"]
+    out = []
+    for o, s in obj.items():
+        e = s["mean_error_m"]
+        out.append(f"{o}: mean error after the warm-up {100 * e:.2f} cm -> "
+                   f"{'below' if e < bound else 'NOT below'} the paper's {100 * bound:.1f} cm")
+        c, pc = s["correlation_error_trace"], PAPER["correlation"].get(o)
+        if pc is not None:
+            out.append(f"{o}: correlation of mean error and trace {'n/a' if c is None else f'{c:.3f}'} "
+                       f"(paper {pc:.2f})")
+    viol = sum(s["fov_violations"] for s in obj.values())
+    out.append(f"target-frames outside the view: {viol} -> {'as the paper (all in view)' if viol == 0 else 'NOT as the paper'}")
+    if "centroid" in obj and "supremum" in obj:
+        c, s_ = obj["centroid"]["mean_trace_m2"], obj["supremum"]["mean_trace_m2"]
+        out.append(f"mean trace after the warm-up: centroid {1e4 * c:.2f} cm², supremum {1e4 * s_:.2f} cm² -> "
+                   f"{'centroid lower, as the paper' if c < s_ else 'supremum lower (paper: centroid lower)'}")
+        gc = obj["centroid"]["max_error_m"] - obj["centroid"]["mean_error_m"]
+        gs = obj["supremum"]["max_error_m"] - obj["supremum"]["mean_error_m"]
+        out.append(f"max - mean error after the warm-up: centroid {100 * gc:.2f} cm, supremum {100 * gs:.2f} cm -> "
+                   f"{'supremum smaller, as the paper' if gs < gc else 'centroid smaller (paper: supremum smaller)'}")
+    return out
