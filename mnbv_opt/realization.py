@@ -60,6 +60,25 @@ class RealizationSpec:
             raise InputError(f"margin must be >= 0 m, got {m}")
         set_("margin", m)
 
+    @classmethod
+    def _trusted(cls, camera, position, rotation, targets, objective, view, rho, gain, margin):
+        """INTERNAL: a spec from inputs the caller built itself and vouches for — float arrays of
+        shapes (3,), (3, 3) rotation, (n, 3), (3,), (3,) with ``view[2] > 0``, finite positive
+        ``rho``, ``gain`` and finite ``margin >= 0`` — without the checks and copies of
+        ``__post_init__`` (the simulation loop's hot path). Not for user input."""
+        self = object.__new__(cls)
+        set_ = object.__setattr__
+        set_(self, "camera", camera)
+        set_(self, "position", position)
+        set_(self, "rotation", rotation)
+        set_(self, "targets", targets)
+        set_(self, "objective", objective)
+        set_(self, "view", view)
+        set_(self, "rho", rho)
+        set_(self, "gain", gain)
+        set_(self, "margin", margin)
+        return self
+
     @property
     def n(self) -> int:
         return self.targets.shape[0]

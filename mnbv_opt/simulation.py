@@ -10,8 +10,11 @@ One frame k (time ``t_k = k / fps``), camera at ``(r_k, R_k)``:
    observed (rounded) pixels.
 2. **Filter.** Frame 0 initializes the filters (:func:`~mnbv_opt.filter.initialize`, velocity and
    acceleration zero with the scenario's ``velocity_std``, ``acceleration_std``); later frames update
-   them (3c)-(3e). The updated estimates, errors ``‖x̂_{k|k} - x_k‖`` and covariance traces
-   ``tr(H U_{k|k} Hᵀ)`` are recorded. Then all filters predict to frame k+1 (3a)-(3b).
+   them (3c)-(3e), only the observed targets. The updated estimates, errors ``‖x̂_{k|k} - x_k‖`` and
+   covariance traces ``tr(H U_{k|k} Hᵀ)`` are recorded. Then all filters predict to frame k+1
+   (3a)-(3b). Update and prediction of all targets are one compiled call,
+   :func:`~mnbv_opt.filter.filter_bank` ``(model, n).step`` (Joseph form; numpy without a compiler);
+   :func:`kf_update` and :func:`kf_predict` are the numpy reference the tests compare it with.
 3. **Objective.** Supremum (5) or centroid (6) from the predicted states: prior A and ``x̂_o``.
 4. **Relative next best view** (10)-(12) from ``p_start = R_kᵀ (x̂_o - r_k)`` along a path of length
    ``speed / fps`` (:func:`~mnbv_opt.relative.next_best_view`, A rotated by ``R_k``).
@@ -47,11 +50,12 @@ import os
 import threading
 import time
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
 from mnbv_opt.errors import InputError, SolverError
-from mnbv_opt.filter import TargetFilters, initialize
+from mnbv_opt.filter import TargetFilters, filter_bank, initialize, predict
 from mnbv_opt.io import look_at_rotation
 from mnbv_opt.objectives import OBJECTIVES, objective_prior
 from mnbv_opt.realization import RealizationSpec
@@ -98,45 +102,91 @@ def observe(camera, r, R, X):
     ``jacobian`` (the tests compare them), written once for all targets without input checks.
     """
     f, b, w = camera.focal, camera.baseline, camera.width
+    c = _obs_constants(f, b, w)
     P = (X - r) @ R
-    x, yy, z = P[:, 0], P[:, 1], P[:, 2]
-    s0 = (w * z - b * f) / (2 * f) - np.abs(x)
-    s1 = w * z / (2 * f) - np.abs(yy)
-    s2 = z - b * f / w
-    slack = np.minimum(np.minimum(s0, s1), s2)
-    vis = (s0 >= 0) & (s1 >= 0) & (s2 > 0)
-    everyone = bool(vis.all())
-    inv = f / (z if everyone else np.where(vis, z, 1.0))
-    px = np.rint(np.column_stack([(x + b / 2) * inv, (x - b / 2) * inv, yy * inv]))  # quantize
-    xl, xr, yp = px[:, 0], px[:, 1], px[:, 2]
-    d = xl - xr
-    if not (everyone and np.all(d > 0)):
+    # the three slacks of (14) as one (n, 3) expression; the multiplications by 1 and 0 and the
+    # subtraction of 0 are exact, so these are the numbers of StereoCamera.fov_slacks
+    s3 = (P[:, _ZZZ] * c[0] - c[1]) / c[2] - np.abs(P) * c[3]
+    slack = s3.min(axis=1)
+    z = P[:, 2]
+    everyone = float(slack.min()) > 0  # every slack > 0: every target is in view
+    if everyone:
+        vis = np.ones(X.shape[0], bool)
+        inv = f / z
+    else:
+        vis = (s3[:, 0] >= 0) & (s3[:, 1] >= 0) & (s3[:, 2] > 0)
+        everyone = bool(vis.all())
+        inv = f / (z if everyone else np.where(vis, z, 1.0))
+    # quantize: rows (x + b/2, x - b/2, y) f/z rounded with np.rint (one gather, one add, one rint)
+    px = np.rint((P[:, _PX_COLS] + c[4]) * inv[:, None])
+    # the pixel quantities as one (n, 9) array: integer combinations of whole numbers are exact
+    B = px @ _PIX_MIX + c[5]  # x_l, x_r, y, x_l + x_r, (x_l + x_r)/2, d = x_l - x_r, 2y, f, 2f
+    d = B[:, 5]
+    seen_all = everyone and float(d.min()) > 0
+    if not seen_all:
         vis &= d > 0
         d = np.where(vis, d, 1.0)
-    # triangulation (1) and J Q Jᵀ with J = (b/d²) [[-xr, xl, 0], [-y, y, d], [-f, f, 0]], Q = σ² I
+    # triangulation (1) and J Q Jᵀ with J = (b/d²) [[-xr, xl, 0], [-y, y, d], [-f, f, 0]], Q = σ² I:
+    # Jᵀ-free entries x_l² + x_r², y(x_l + x_r), f(x_l + x_r), 2y·y + d², 2f·y, 2f·f of the
+    # symmetric 3x3, row-major, as two products of columns of B
     bd = b / d
-    p_hat = np.column_stack([bd * (xl + xr) / 2, bd * yp, bd * f])
-    sx = xl + xr
-    n = X.shape[0]
-    M = np.empty((n, 3, 3))
-    M[:, 0, 0] = xl * xl + xr * xr
-    M[:, 0, 1] = M[:, 1, 0] = yp * sx
-    M[:, 0, 2] = M[:, 2, 0] = f * sx
-    M[:, 1, 1] = 2 * yp * yp + d * d
-    M[:, 1, 2] = M[:, 2, 1] = 2 * f * yp
-    M[:, 2, 2] = 2 * f * f
+    p_hat = B[:, _PHAT] * bd[:, None]  # (b/d) ((x_l + x_r)/2, y, f)
+    M = (B[:, _M_A] * B[:, _M_B] + B[:, _M_C] * B[:, _M_D]).reshape(-1, 3, 3)
     c2 = camera.pixel_sigma**2 * (bd / d) ** 2
     S = (R @ M @ R.T) * c2[:, None, None]
     y = p_hat @ R.T + r
-    if not vis.all():
+    if not (seen_all or vis.all()):
         hidden = ~vis
         y[hidden] = 0.0
         S[hidden] = np.eye(3)
     return y, S, vis, slack
 
 
+@lru_cache(maxsize=64)
+def _obs_constants(f: float, b: float, w: float) -> tuple:
+    """Per-camera constant rows of :func:`observe`: (w, w, 1), (bf, 0, bf/w), (2f, 2f, 1), (1, 1, 0),
+    (b/2, -b/2, 0) and the constant columns (f, 2f) of the pixel array B."""
+    rows = (
+        (w, w, 1.0),
+        (b * f, 0.0, b * f / w),
+        (2 * f, 2 * f, 1.0),
+        (1.0, 1.0, 0.0),
+        (b / 2, -b / 2, 0.0),
+        (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, f, 2 * f, 0.0),
+    )
+    return tuple(np.array(v) for v in rows)
+
+
+_ZZZ = np.array([2, 2, 2])
+_PX_COLS = np.array([0, 0, 1])  # columns of p for (x_l, x_r, y) before the shifts ±b/2
+#: B = px @ _PIX_MIX + (0, ..., f, 2f, 0): columns x_l, x_r, y, x_l + x_r, (x_l + x_r)/2, x_l - x_r, 2y,
+#: f, 2f, 0 (px's columns are x_l, x_r, y)
+_PIX_MIX = np.array(
+    [
+        [1.0, 0.0, 0.0, 1.0, 0.5, 1.0, 0.0, 0.0, 0.0, 0.0],
+        [0.0, 1.0, 0.0, 1.0, 0.5, -1.0, 0.0, 0.0, 0.0, 0.0],
+        [0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 2.0, 0.0, 0.0, 0.0],
+    ]
+)
+_PHAT = np.array([4, 2, 7])  # (x_l + x_r)/2, y, f
+# M (row-major) = B[:, A] B[:, B] + B[:, C] B[:, D]: 9 = the zero column
+_M_A = np.array([0, 2, 7, 2, 6, 8, 7, 8, 8])
+_M_B = np.array([0, 3, 3, 3, 2, 2, 3, 2, 7])
+_M_C = np.array([1, 9, 9, 9, 5, 9, 9, 9, 9])
+_M_D = np.array([1, 9, 9, 9, 5, 9, 9, 9, 9])
+
+
+def fov_slack_min(camera, P) -> np.ndarray:
+    """The smallest signed slack of (14) of each relative point P (n, 3), the formulas of
+    :meth:`StereoCamera.fov_slacks` without its input checks (P is built by the loop)."""
+    f, b, w = camera.focal, camera.baseline, camera.width
+    x, yy, z = P.T
+    return np.minimum(np.minimum((w * z - b * f) / (2 * f) - np.abs(x), w * z / (2 * f) - np.abs(yy)), z - b * f / w)
+
+
 def kf_update(filters: TargetFilters, y, sigma, observed) -> TargetFilters:
-    """The update (3c)-(3e) of :func:`mnbv_opt.filter.update` in its standard form
+    """Reference (the loop uses :func:`~mnbv_opt.filter.filter_bank`): the update (3c)-(3e) of
+    :func:`mnbv_opt.filter.update` in its standard form
     ``U ← U - K S Kᵀ`` (symmetrized), using ``H = [I 0 0]`` to skip the 9x9 products of the Joseph
     form: the same numbers to rounding (the tests compare both), about five times faster."""
     x, P = filters.x, filters.P
@@ -158,7 +208,8 @@ def kf_predict(filters: TargetFilters, F: np.ndarray, W: np.ndarray) -> TargetFi
 
 
 def safety_margin(scn: Scenario, pos_cov: np.ndarray) -> float:
-    """``margin_sigmas · max_i sqrt(λ_max(C_i)) + margin_floor`` for predicted position covariances C."""
+    """``margin_sigmas · max_i sqrt(λ_max(C_i)) + margin_floor`` for predicted position covariances C
+    (the loop evaluates the same expression inline, next to the slacks)."""
     lam = np.linalg.eigvalsh(pos_cov)[:, -1]
     return float(scn.margin_sigmas * math.sqrt(max(float(lam.max()), 0.0)) + scn.margin_floor)
 
@@ -311,7 +362,8 @@ def simulate_run(
     X = scn.truth(frames) if truth is None else np.asarray(truth, float)
     F, n = X.shape[0], X.shape[1]
     cam, model = scn.camera, scn.motion_model
-    Fm, Wm = model.F, model.W
+    bank = filter_bank(model, n)
+    rho_f, gain_f = float(scn.rho), float(scn.gain)
     travel_limit = scn.max_travel
     use_dt0, flow_kw = False, {}
     if realize == "flow":
@@ -359,18 +411,23 @@ def simulate_run(
         if filt is None:
             if not vis.all():  # cannot happen after sample_start; guard for custom truths
                 raise SolverError(f"run {run}: targets {np.flatnonzero(~vis).tolist()} not seen at the first frame")
-            filt = initialize(y, S, scn.velocity_std, scn.acceleration_std)
+            upd = initialize(y, S, scn.velocity_std, scn.acceleration_std)
+            pred = predict(upd, model) if k < F - 1 else None
         else:
-            filt = kf_update(filt, y, S, vis)
-        est = filt.x[:, :3]
+            # update (3c)-(3e) of the observed targets (the others keep their prediction) and
+            # predict (3a)-(3b), all targets in one compiled call
+            upd, pred = bank.step(filt, y, S, vis)
+        est = upd.x[:, :3]
         out.estimate[k] = est
-        out.error[k] = np.linalg.norm(est - X[k], axis=1)
-        out.trace[k] = np.trace(filt.P[:, :3, :3], axis1=1, axis2=2)
+        e = est - X[k]
+        out.error[k] = np.sqrt(np.einsum("ij,ij->i", e, e))
+        Pu = upd.P
+        out.trace[k] = Pu[:, 0, 0] + Pu[:, 1, 1] + Pu[:, 2, 2]
         if k == F - 1:
             st[0] += t1 - t0
             st[1] += clock() - t1
             break
-        filt = kf_predict(filt, Fm, Wm)
+        filt = pred
         Xp = filt.x[:, :3]
         Cp = filt.P[:, :3, :3]
         t2 = clock()
@@ -394,24 +451,31 @@ def simulate_run(
         # realize it, keeping every predicted target in view with a safety margin
         r_new, R_new = r, R
         if view is not None:
-            slack_now = np.asarray(cam.fov_slacks((Xp - r) @ R)).min(axis=1)
+            slack_now = fov_slack_min(cam, (Xp - r) @ R)
             keep = slack_now > 0
-            if not keep.any():
+            every = bool(keep.all())
+            if not (every or keep.any()):
                 code = ST_NO_TARGET
             else:
-                m_want = safety_margin(scn, Cp[keep])
-                s_min = float(slack_now[keep].min())
+                Xk, Ck = (Xp, Cp) if every else (Xp[keep], Cp[keep])
+                lam = float(np.linalg.eigvalsh(Ck)[:, -1].max())  # safety_margin, inline
+                m_want = float(scn.margin_sigmas * math.sqrt(max(lam, 0.0)) + scn.margin_floor)
+                s_min = float(slack_now.min() if every else slack_now[keep].min())
                 try:
                     if realize == "flow":
                         # the flow needs a start inside the margin; its barrier then pushes the
                         # targets back inward, so a shrunk margin recovers by itself
                         m = min(m_want, 0.5 * s_min)
-                        spec = RealizationSpec(
-                            cam, r, R, Xp[keep], prior.position, view, rho=scn.rho, gain=scn.gain, margin=m
+                        if not view[2] > 0:  # what RealizationSpec would reject
+                            raise InputError("desired view is behind the camera")
+                        # every input is built (and checked) by this loop: skip the re-validation
+                        spec = RealizationSpec._trusted(
+                            cam, r, R, np.ascontiguousarray(Xk), np.asarray(prior.position, float),
+                            np.asarray(view, float), rho_f, gain_f, m,
                         )
                         kw = {"dt0": dt_flow} if (use_dt0 and dt_flow is not None) else {}
                         res = realize_flow(spec, max_travel=travel_limit, **flow_kw, **kw)
-                        if res.success and np.all(np.isfinite(res.position)):
+                        if res.success and all(map(math.isfinite, res.position.tolist())):
                             r_new, R_new = res.position, res.rotation
                             code = {"converged": ST_CONVERGED, "travel_limit": ST_TRAVEL}.get(res.status, ST_MAXITER)
                             dt_flow = res.extra.get("dt", dt_flow)
@@ -423,19 +487,20 @@ def simulate_run(
                         # relative position (ψ = 0 here) and let the NLP only restore the margin
                         goal = view if s_min > m_want else p_start
                         r_new, R_new, code, warm = _realize_nlp_step(
-                            realize_nlp, cam, r, R, Xp[keep], prior.position, goal, scn, m, s_min, travel_limit, warm
+                            realize_nlp, cam, r, R, Xk, prior.position, goal, scn, m, s_min, travel_limit, warm
                         )
                         if code == ST_FAILED and s_min <= m_want:
                             m = 0.5 * s_min  # the margin cannot be restored: keep what is left
                             r_new, R_new, code, warm = _realize_nlp_step(
-                                realize_nlp, cam, r, R, Xp[keep], prior.position, view, scn, m, s_min, travel_limit, None
+                                realize_nlp, cam, r, R, Xk, prior.position, view, scn, m, s_min, travel_limit, None
                             )
                     out.margin[k] = m
                 except (InputError, SolverError, RuntimeError):
                     code = ST_FAILED
                     r_new, R_new = r, R
         out.status[k] = code
-        out.travel[k] = float(np.linalg.norm(r_new - r))
+        dr = r_new - r
+        out.travel[k] = math.sqrt(dr @ dr)  # = np.linalg.norm(dr), without its dispatch
         r, R = np.asarray(r_new, float).copy(), np.asarray(R_new, float).copy()
         t4 = clock()
         st += (t1 - t0, t2 - t1, t3 - t2, t4 - t3)

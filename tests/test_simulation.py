@@ -8,13 +8,14 @@ import pytest
 
 from mnbv_opt.camera import paper_camera
 from mnbv_opt.errors import InputError
-from mnbv_opt.filter import MotionModel, initialize, predict, update
+from mnbv_opt.filter import MotionModel, filter_bank, initialize, predict, update
 from mnbv_opt.realization import RealizationSpec
 from mnbv_opt.results import load_study, save_study
 from mnbv_opt.scenarios import bundled_scenario
 from mnbv_opt.simulation import (
     ST_LAST,
     clip_motion,
+    fov_slack_min,
     kf_predict,
     kf_update,
     observe,
@@ -75,6 +76,44 @@ def test_fast_filter_equals_the_reference(rng):
         assert np.allclose(u1.x, u2.x, rtol=1e-10, atol=1e-14)
         assert np.allclose(u1.P, u2.P, rtol=1e-8, atol=1e-14)
         f = u1
+
+
+def test_loop_filter_bank_masks_unobserved_targets(rng):
+    """The loop's filter stage (filter_bank(...).step): observed targets are updated and predicted as
+    by the numpy reference; an unobserved target is not updated, only predicted (bit for bit)."""
+    n = 5
+    m = MotionModel(1 / 30, "jerk", 0.13)
+    bank = filter_bank(m, n)
+    f = predict(initialize(rng.normal(size=(n, 3)), np.stack([random_spd(rng, 1e-4) for _ in range(n)]), 0.5, 1.0), m)
+    for _ in range(4):
+        y = f.x[:, :3] + rng.normal(scale=0.01, size=(n, 3))
+        S = np.stack([random_spd(rng, 1e-4) for _ in range(n)])
+        obs = np.array([True, False, True, True, False])
+        S[~obs] = np.eye(3)  # observe()'s placeholders
+        y[~obs] = 0.0
+        u, p = bank.step(f, y, S, obs)
+        u_ref = kf_update(f, y, S, obs)
+        p_ref = kf_predict(u_ref, m.F, m.W)
+        assert np.allclose(u.x, u_ref.x, rtol=1e-10, atol=1e-14) and np.allclose(u.P, u_ref.P, rtol=1e-8, atol=1e-14)
+        assert np.allclose(p.x, p_ref.x, rtol=1e-10, atol=1e-14) and np.allclose(p.P, p_ref.P, rtol=1e-8, atol=1e-14)
+        assert np.array_equal(u.x[~obs], f.x[~obs]) and np.array_equal(u.P[~obs], f.P[~obs])
+        f = p
+
+
+def test_trusted_spec_and_inline_slacks_equal_the_checked_path(rng):
+    cam = paper_camera()
+    R = random_rotation(rng)
+    r = rng.normal(size=3)
+    P = np.column_stack([rng.uniform(-0.5, 0.5, 7), rng.uniform(-0.5, 0.5, 7), rng.uniform(-0.5, 2.0, 7)])
+    X = P @ R.T + r
+    assert np.array_equal(fov_slack_min(cam, (X - r) @ R), cam.fov_slacks((X - r) @ R).min(axis=1))
+    args = (cam, r, R, X, X[0], np.array([0.0, 0.0, 1.0]))
+    a = RealizationSpec(*args, rho=0.01, gain=0.1, margin=0.02)
+    b = RealizationSpec._trusted(*args, 0.01, 0.1, 0.02)
+    assert type(b) is RealizationSpec
+    for k in ("position", "rotation", "targets", "objective", "view"):
+        assert np.array_equal(getattr(a, k), getattr(b, k))
+    assert (a.rho, a.gain, a.margin, a.n) == (b.rho, b.gain, b.margin, b.n)
 
 
 def test_safety_margin_and_clip_motion(scn):
