@@ -145,7 +145,7 @@ class RealizationNLP:
 
     @property
     def ng(self) -> int:
-        return 7 + 5 * self.n
+        return 8 + 5 * self.n
 
     def solver(self, opts_key: tuple, warm: bool) -> ca.Function:
         """The Ipopt solver for an option set (cached); built on first use."""
@@ -175,7 +175,8 @@ def build_nlp(camera: StereoCamera, n: int) -> RealizationNLP:
 
     Variables ``x = [r, vec(R)]``; parameters ``p = [vec(X), p_o, x̂_o, r0, vec(R0), margin, μ_m]``;
     objective ψ (13) + μ_m (‖r - r0‖² + ‖R - R0‖_F²); constraints: six ``RᵀR = I`` entries, ``det R >= 0``,
-    and ``sx_fov_linear(Rᵀ(x̂_i - r)) - margin >= 0`` ((14) with (15)) for every target.
+    ``sx_fov_linear(Rᵀ(x̂_i - r)) - margin >= 0`` ((14) with (15)) for every target, and the travel
+    ``‖r - r0‖² <= L²`` last (its upper bound set per solve: +inf without a travel limit).
     """
     n = int(n)
     if n < 1:
@@ -205,10 +206,11 @@ def build_nlp(camera: StereoCamera, n: int) -> RealizationNLP:
         RtR = ca.mtimes(R.T, R)
         orth = [RtR[j, k] - (1.0 if j == k else 0.0) for j in range(3) for k in range(j, 3)]
         fov = [sx_fov_linear(camera, sx_relative(r, R, X[:, i])) - margin for i in range(n)]
-        g = ca.vertcat(*orth, ca.det(R), *fov)
+        g = ca.vertcat(*orth, ca.det(R), *fov, ca.sumsqr(r - r0))
 
-        lbg = np.zeros(7 + 5 * n)
-        ubg = np.full(7 + 5 * n, np.inf)
+        lbg = np.zeros(8 + 5 * n)
+        lbg[-1] = -np.inf
+        ubg = np.full(8 + 5 * n, np.inf)
         ubg[:6] = 0.0
         fparts = ca.Function("realize_nlp_parts", [x, p], [psi, motion])
         prob = RealizationNLP(
@@ -305,6 +307,7 @@ def realize_nlp(
     motion_weight: float = 1e-6,
     ipopt_options: dict | None = None,
     tol: float = 1e-10,
+    max_travel: float | None = None,
 ) -> Realization:
     """Realize the view ``p_o`` of the objective ``x̂_o`` by solving the NLP of this module with Ipopt.
 
@@ -331,6 +334,10 @@ def realize_nlp(
     ``active_constraints`` (targets whose smallest slack is within ``ACTIVE_TOL`` = 1e-5 m of the
     margin), ``build_seconds`` (graph construction, once per (camera, n)), ``return_status``.
 
+    ``max_travel`` (m): the camera position may move at most this far (the constraint
+    ``‖r - r0‖² <= max_travel²``; the rotation is free, as in the flow) — what the hybrid loop uses
+    so that the NLP's pose is reachable within one frame. None: no limit.
+
     Guard: the start pose is feasible, so a solution with a larger ψ than the start's is a poor
     local answer (seen with ``mu_strategy = adaptive`` on binding instances, after a long excursion).
     Then the NLP is solved once more cold from the current pose with ``mu_strategy = monotone`` and
@@ -341,13 +348,15 @@ def realize_nlp(
     (``spec.check_start()``). A failed solve is returned with ``success = False``, never raised.
     """
     spec.check_start()
-    res = _solve_once(spec, warm, motion_weight, ipopt_options, tol)
+    if max_travel is not None and not (np.isfinite(max_travel) and max_travel >= 0):
+        raise InputError(f"max_travel must be a finite number >= 0 m, got {max_travel}")
+    res = _solve_once(spec, warm, motion_weight, ipopt_options, tol, max_travel)
     psi_start = evaluate(spec, spec.position, spec.rotation)[0]
     if res.success and res.psi > psi_start * (1 + 1e-9) + 1e-14:
         opts = dict(ipopt_options or {})
         opts["mu_strategy"] = "monotone"
         opts.pop("ipopt.mu_strategy", None)
-        alt = _solve_once(spec, None, motion_weight, opts, tol)
+        alt = _solve_once(spec, None, motion_weight, opts, tol, max_travel)
         better = alt if (alt.success and alt.psi < res.psi) else res
         better.iterations = res.iterations + alt.iterations
         better.seconds = res.seconds + alt.seconds
@@ -358,7 +367,7 @@ def realize_nlp(
     return res
 
 
-def _solve_once(spec, warm, motion_weight, ipopt_options, tol) -> Realization:
+def _solve_once(spec, warm, motion_weight, ipopt_options, tol, max_travel=None) -> Realization:
     """One Ipopt solve of the realization NLP (see :func:`realize_nlp`)."""
     motion_weight = float(motion_weight)
     if not (np.isfinite(motion_weight) and motion_weight >= 0):
@@ -371,7 +380,11 @@ def _solve_once(spec, warm, motion_weight, ipopt_options, tol) -> Realization:
     wa = _warm_arrays(warm, prob)
     solver = prob.solver(opts_key, warm=wa is not None)
     P = _parameters(spec, motion_weight)
-    args = {"p": P, "lbg": prob.lbg, "ubg": prob.ubg}
+    ubg = prob.ubg
+    if max_travel is not None:
+        ubg = ubg.copy()
+        ubg[-1] = float(max_travel) ** 2
+    args = {"p": P, "lbg": prob.lbg, "ubg": ubg}
     if wa is None:
         args["x0"] = np.concatenate([spec.position, spec.rotation.reshape(-1, order="F")])
     else:
@@ -406,6 +419,11 @@ def _solve_once(spec, warm, motion_weight, ipopt_options, tol) -> Realization:
         objective = float("nan")
     r, R = _pose(xs)
     ok, problems, nums = check_pose(spec, r, R)
+    if max_travel is not None:
+        moved = float(np.linalg.norm(r - spec.position))
+        if moved > float(max_travel) + 1e-9:
+            ok = False
+            problems = [*problems, f"the camera moved {moved:.6g} m > max_travel {float(max_travel):.6g} m"]
     if np.all(np.isfinite(xs)):
         psi, psi_hat, margin = evaluate(spec, r, R)
         motion = float(np.sum((r - spec.position) ** 2) + np.sum((R - spec.rotation) ** 2))

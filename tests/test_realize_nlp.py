@@ -239,3 +239,22 @@ def test_guard_against_a_local_answer_worse_than_the_start():
     assert nlp.extra["retried"] and nlp.success
     assert nlp.psi < psi_start
     assert nlp.min_fov_margin >= -1e-9
+
+
+def test_travel_limit_inside_the_nlp():
+    """With max_travel the camera position moves at most that far (a constraint of the NLP, not a
+    clip afterwards), the pose stays feasible, and ψ is no lower than without the limit."""
+    from mnbv_opt.problem import Problem, bundled_problems, solve
+
+    path = next(p for p in bundled_problems() if p.name == "fov_binding.toml")
+    spec = solve(Problem.from_toml(path), "nlp").spec
+    free = realize_nlp(spec)
+    moved_free = np.linalg.norm(free.position - spec.position)
+    L = 0.1 * moved_free
+    lim = realize_nlp(spec, max_travel=L)
+    assert lim.success and lim.min_fov_margin >= -1e-9
+    assert np.linalg.norm(lim.position - spec.position) <= L + 1e-9
+    assert lim.psi >= free.psi - 1e-12
+    assert lim.psi < evaluate(spec, spec.position, spec.rotation)[0]
+    with pytest.raises(InputError, match="max_travel"):
+        realize_nlp(spec, max_travel=-1.0)
