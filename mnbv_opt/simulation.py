@@ -287,13 +287,14 @@ class _RestoreMarginSpec(RealizationSpec):
 
 
 def _realize_nlp_step(realize_nlp, cam, r, R, Xp, x_o, view, scn, m, s_min, travel_limit, warm):
-    """One NLP realization clipped to the travel limit: ``(r, R, code, warm)``."""
+    """One NLP realization within the travel limit (a constraint of the NLP; the clip afterwards only
+    guards against the solver's tolerance): ``(r, R, code, warm)``."""
     cls = RealizationSpec if s_min > m else _RestoreMarginSpec
     spec = cls(cam, r, R, Xp, x_o, view, rho=scn.rho, gain=scn.gain, margin=m)
     if warm is not None:
         warm = dict(warm)
         warm["x"] = np.concatenate([r, R.ravel(order="F")])  # primal start: the current pose
-    res = realize_nlp(spec, warm=warm)
+    res = realize_nlp(spec, warm=warm, max_travel=travel_limit)  # the frame's travel is a constraint
     if not (res.success and np.all(np.isfinite(res.position))):
         return r, R, ST_FAILED, None
     r1, R1, t = clip_motion(spec, res.position, res.rotation, travel_limit, required=min(m, s_min))
