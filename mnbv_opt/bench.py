@@ -219,6 +219,15 @@ def bench_nlp(quick: bool = False) -> dict:
 
 
 # ------------------------------------------------------------------------------ 4. the frame
+def _realization_spec(scn, r, R, Xp, Cp, x_o, view) -> RealizationSpec:
+    """The frame's realization instance from public pieces: the predicted targets still in view, a
+    safety margin of :func:`~mnbv_opt.simulation.safety_margin` (at most half the smallest slack)."""
+    slack = scn.camera.fov_slacks((Xp - r) @ R).min(axis=1)
+    keep = slack > 0
+    m = min(sim.safety_margin(scn, Cp[keep]), 0.5 * float(slack[keep].min()))
+    return RealizationSpec(scn.camera, r, R, Xp[keep], x_o, view, rho=scn.rho, gain=scn.gain, margin=m)
+
+
 def _frame_states(scn, objective: str, frames: int, run: int = 0, peers_at=()):
     """Run the hybrid loop from public pieces (the flow branch of :func:`~mnbv_opt.simulation.simulate_run`)
     and time every stage of every frame. Returns ``(per-stage lists of seconds, saved states)``: the
@@ -257,10 +266,7 @@ def _frame_states(scn, objective: str, frames: int, run: int = 0, peers_at=()):
             t3 = clock()
             view = next_best_view(cam, prior.covariance, p_start, R, L, scn.criterion, tol=sim.NBV_TOL).position
             t4 = clock()
-            slack = cam.fov_slacks((Xp - r) @ R).min(axis=1)
-            keep = slack > 0
-            m = min(sim.safety_margin(scn, Cp[keep]), 0.5 * float(slack[keep].min()))
-            spec = RealizationSpec(cam, r, R, Xp[keep], prior.position, view, rho=scn.rho, gain=scn.gain, margin=m)
+            spec = _realization_spec(scn, r, R, Xp, Cp, prior.position, view)
             t5 = clock()
             kw = {} if dt_flow is None else {"dt0": dt_flow}
             res = realize_flow(spec, max_travel=L, view_tol=sim.VIEW_TOL, **kw)
@@ -308,10 +314,7 @@ def _peer_frame(scn, objective: str, k: int, state, X) -> dict:
     t3 = clock()
     view = numpy_next_best_view(cam, R.T @ prior.covariance @ R, p_start, L, tol=sim.NBV_TOL).position
     t4 = clock()
-    slack = cam.fov_slacks((Xp - r) @ R).min(axis=1)
-    keep = slack > 0
-    m = min(sim.safety_margin(scn, Cp[keep]), 0.5 * float(slack[keep].min()))
-    spec = RealizationSpec(cam, r, R, Xp[keep], prior.position, view, rho=scn.rho, gain=scn.gain, margin=m)
+    spec = _realization_spec(scn, r, R, Xp, Cp, prior.position, view)
     t5 = clock()
     res = numpy_realize_flow(spec, max_travel=L, view_tol=sim.VIEW_TOL, dt0=dt_flow)
     t6 = clock()
