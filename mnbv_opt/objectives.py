@@ -44,7 +44,8 @@ def supremum(positions, covariances) -> ObjectivePrior:
 def centroid(positions, covariances) -> ObjectivePrior:
     """(6): a virtual target at the mean predicted position with the mean predicted covariance."""
     X, C = _check(positions, covariances)
-    return ObjectivePrior("centroid", X.mean(axis=0), C.mean(axis=0), None)
+    n = X.shape[0]  # sum / n: what ndarray.mean computes, without its Python-level dispatch
+    return ObjectivePrior("centroid", np.add.reduce(X, 0) / n, np.add.reduce(C, 0) / n, None)
 
 
 def objective_prior(kind: str, positions, covariances) -> ObjectivePrior:

@@ -258,18 +258,37 @@ def _build_step(cam: StereoCamera, n: int) -> tuple[ca.Function, ca.Function]:
     return init, step
 
 
+#: steps inlined per call inside a compiled chunk (an SX Function of INNER steps, called N / INNER
+#: times): fewer calls and state copies between steps, ~20 % less time per step for small n
+INNER = 4
+
+
 def _build_chunk(step: ca.Function, N: int, unroll: bool) -> ca.Function:
     """``chunk(s, par) -> S`` (NX x N): N consecutive steps, column k the state after step k+1.
 
     ``unroll``: one SX graph with the N steps inlined (fastest in CasADi's virtual machine, for
-    small n); otherwise an MX graph of N calls of ``step`` (small C code when compiled)."""
+    small n); otherwise an MX graph of calls (small C code when compiled): of an SX Function of
+    :data:`INNER` inlined steps when ``step`` is SX and N is a multiple of it, else of ``step``."""
     sym = ca.SX.sym if unroll else ca.MX.sym
+    inner = INNER if (not unroll and step.is_a("SXFunction") and N % INNER == 0) else 1
+    if inner > 1:
+        s1, p1 = ca.SX.sym("s", NX), ca.SX.sym("par", step.size1_in(1))
+        x, states = s1, []
+        for _ in range(inner):  # graph construction only
+            x = step(x, p1)
+            states.append(x)
+        multi = ca.Function(f"flow_steps_{step.size1_in(1)}_{inner}", [s1, p1], [ca.horzcat(*states)])
     s0 = sym("s", NX)
     par = sym("par", step.size1_in(1))
     s, cols = s0, []
-    for _ in range(N):  # graph construction only
-        s = step(s, par)
-        cols.append(s)
+    for _ in range(N // inner):  # graph construction only
+        if inner > 1:
+            block = multi(s, par)
+            cols.append(block)
+            s = block[:, -1]
+        else:
+            s = step(s, par)
+            cols.append(s)
     return ca.Function(f"flow_chunk_{step.size1_in(1)}_{N}", [s0, par], [ca.horzcat(*cols)], ["s", "par"], ["S"])
 
 

@@ -54,6 +54,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from mnbv_opt.compiled import Buffered, compiled
 from mnbv_opt.errors import InputError, SolverError
 from mnbv_opt.filter import TargetFilters, filter_bank, initialize, predict
 from mnbv_opt.io import look_at_rotation
@@ -89,8 +90,43 @@ _FLOW_KW: dict | None = None
 
 
 # ------------------------------------------------------------------------------------ pieces
+@lru_cache(maxsize=128)
+def _native(graph: str, camera, n: int):
+    """The compiled Function ``graph`` (``"observe"`` or ``"guard"``, see :mod:`mnbv_opt.symbolic`)
+    of ``(camera, n)`` behind zero-copy buffers, with views for the pose inputs (``r``, ``R``); None
+    without a compiler (the numpy code is then faster than CasADi's virtual machine)."""
+    from mnbv_opt import symbolic
+
+    F = getattr(symbolic, f"{graph}_graph")(camera, n)
+    G = compiled(F)
+    if G is F:
+        return None
+    call = Buffered(G)
+    call.r = call.args[0]
+    call.R = call.args[1].reshape(3, 3).T  # R, stored column-major
+    return call
+
+
 def observe(camera, r, R, X):
     """Stereo observation of world points X (n, 3) from pose (r, R).
+
+    Returns ``(y (n, 3), Σ (n, 3, 3), observed (n,) bool, slack (n,))`` as :func:`observe_numpy`:
+    one compiled call (:func:`mnbv_opt.symbolic.sx_observe` mapped over the targets) when a C
+    compiler is available, else :func:`observe_numpy`. Both agree to rounding (tests).
+    """
+    n = X.shape[0]
+    ob = _native("observe", camera, n)
+    if ob is None:
+        return observe_numpy(camera, r, R, X)
+    ob.r[:] = r
+    ob.R[...] = R
+    ob.args[2][:] = X.ravel()
+    Y, S, vis, slack = ob()
+    return Y.reshape(n, 3).copy(), S.reshape(n, 3, 3).transpose(0, 2, 1).copy(), vis > 0, slack.copy()
+
+
+def observe_numpy(camera, r, R, X):
+    """Stereo observation of world points X (n, 3) from pose (r, R), in numpy.
 
     Returns ``(y (n, 3), Σ (n, 3, 3), observed (n,) bool, slack (n,))``: world observations and
     covariances (9) with J at the rounded pixels; ``observed`` is False for points outside the true
@@ -174,6 +210,22 @@ _M_A = np.array([0, 2, 7, 2, 6, 8, 7, 8, 8])
 _M_B = np.array([0, 3, 3, 3, 2, 2, 3, 2, 7])
 _M_C = np.array([1, 9, 9, 9, 5, 9, 9, 9, 9])
 _M_D = np.array([1, 9, 9, 9, 5, 9, 9, 9, 9])
+
+
+def predicted_guard(camera, r, R, Xp, Cp) -> tuple[np.ndarray, np.ndarray]:
+    """For predicted targets Xp (n, 3) with position covariances Cp (n, 3, 3): the smallest signed
+    slack of (14) of each from pose (r, R) and the largest eigenvalue of each covariance — one
+    compiled call (:func:`mnbv_opt.symbolic.guard_graph`), else numpy (the same numbers to rounding)."""
+    n = Xp.shape[0]
+    g = _native("guard", camera, n)
+    if g is None:
+        return fov_slack_min(camera, (Xp - r) @ R), np.linalg.eigvalsh(Cp)[:, -1]
+    g.r[:] = r
+    g.R[...] = R
+    g.args[2][:] = Xp.ravel()
+    g.args[3][:] = Cp.ravel()  # each Cp[i] is symmetric (to rounding): row-major = column-major
+    slack, lam = g()
+    return slack.copy(), lam.copy()
 
 
 def fov_slack_min(camera, P) -> np.ndarray:
@@ -452,14 +504,14 @@ def simulate_run(
         # realize it, keeping every predicted target in view with a safety margin
         r_new, R_new = r, R
         if view is not None:
-            slack_now = fov_slack_min(cam, (Xp - r) @ R)
+            slack_now, lam_all = predicted_guard(cam, r, R, Xp, Cp)
             keep = slack_now > 0
             every = bool(keep.all())
             if not (every or keep.any()):
                 code = ST_NO_TARGET
             else:
-                Xk, Ck = (Xp, Cp) if every else (Xp[keep], Cp[keep])
-                lam = float(np.linalg.eigvalsh(Ck)[:, -1].max())  # safety_margin, inline
+                Xk = Xp if every else Xp[keep]
+                lam = float(lam_all.max() if every else lam_all[keep].max())  # safety_margin, inline
                 m_want = float(scn.margin_sigmas * math.sqrt(max(lam, 0.0)) + scn.margin_floor)
                 s_min = float(slack_now.min() if every else slack_now[keep].min())
                 try:

@@ -166,6 +166,109 @@ def exp_so3(w) -> np.ndarray:
     return np.eye(3) + a * K + c * (K @ K)
 
 
+def sx_rint(v):
+    """Round to the nearest integer, ties to even: ``numpy.rint`` as an SX expression.
+
+    CasADi has no rounding operation and simplifies the usual ``(v + 1.5·2⁵²) - 1.5·2⁵²`` back to v,
+    so: ``r = floor(v + ½)``, minus 1 where that overshot (``v + ½`` rounded up, e.g. at
+    0.49999999999999994) or where v sits on a tie and r is odd. Exact for |v| < 2⁵²."""
+    r = ca.floor(v + 0.5)
+    d = r - v  # exact (Sterbenz) for |v| >= 1, and for |v| < 1 r ∈ {-1, 0, 1}
+    odd_tie = ca.logic_and(d == 0.5, ca.fmod(r, 2) != 0)
+    return ca.if_else(ca.logic_or(d > 0.5, odd_tie), r - 1, r)
+
+
+def sx_observe(cam: StereoCamera, r, R, x):
+    """One stereo observation (the measurement model of the simulation) of world point x from pose
+    (r, R): ``(y (3), vec Σ (9), observed, slack)``.
+
+    The same closed forms as :meth:`StereoCamera.project`, ``quantize``, ``triangulate`` and
+    ``jacobian`` (the tests compare them): relative position ``q = Rᵀ (x - r)``; its smallest signed
+    slack of (14); pixels ``rint(f (x ± b/2)/z)``, ``rint(f y/z)``; triangulation (1) at the rounded
+    pixels, ``Σ = σ² R J Jᵀ Rᵀ`` (9) with ``J = (b/d²) [[-x_r, x_l, 0], [-y, y, d], [-f, f, 0]]``,
+    ``d = x_l - x_r``. ``observed`` is 0 outside the signed field of view (or for a rounded
+    disparity <= 0); then y and Σ are the placeholders 0 and I (no NaN for any input)."""
+    f, b, w = cam.focal, cam.baseline, cam.width
+    q = ca.mtimes(R.T, x - r)
+    qx, qy, qz = q[0], q[1], q[2]
+    sx = (w * qz - b * f) / (2 * f) - ca.fabs(qx)
+    sy = w * qz / (2 * f) - ca.fabs(qy)
+    sz = qz - b * f / w
+    slack = ca.fmin(ca.fmin(sx, sy), sz)
+    vis = ca.logic_and(ca.logic_and(sx >= 0, sy >= 0), sz > 0)
+    inv = f / ca.if_else(vis, qz, 1.0)
+    xl = sx_rint((qx + b / 2) * inv)
+    xr = sx_rint((qx - b / 2) * inv)
+    yp = sx_rint(qy * inv)
+    d = xl - xr
+    vis = ca.logic_and(vis, d > 0)
+    d = ca.if_else(vis, d, 1.0)
+    bd = b / d
+    p_hat = ca.vertcat((xl + xr) / 2 * bd, yp * bd, f * bd)
+    sxy = xl + xr
+    M = ca.vertcat(
+        ca.horzcat(xl * xl + xr * xr, yp * sxy, f * sxy),
+        ca.horzcat(yp * sxy, 2 * yp * yp + d * d, 2 * f * yp),
+        ca.horzcat(f * sxy, 2 * f * yp, 2 * f * f),
+    )
+    c2 = cam.pixel_sigma**2 * (bd / d) ** 2
+    S = ca.mtimes(ca.mtimes(R, M), R.T) * c2
+    y = ca.mtimes(R, p_hat) + r
+    return (
+        ca.if_else(vis, y, ca.DM.zeros(3)),
+        ca.if_else(vis, ca.vec(S), ca.vec(ca.DM.eye(3))),
+        vis,
+        slack,
+    )
+
+
+def _mapped_over_targets(name: str, kernel: ca.Function, n: int, shared: int) -> ca.Function:
+    """``kernel`` (first ``shared`` inputs common to all targets, the others one column per target)
+    mapped serially over n targets as one Function: the generated C code is a loop whatever n is."""
+    n = int(n)
+    mapped = kernel.map(n, "serial")
+    ins = [ca.MX.sym(kernel.name_in(i), kernel.sparsity_in(i).size1(), kernel.sparsity_in(i).size2() * (1 if i < shared else n))
+           for i in range(kernel.n_in())]
+    args = [ca.repmat(a, 1, n) if i < shared else a for i, a in enumerate(ins)]
+    return ca.Function(name, ins, mapped(*args), kernel.name_in(), kernel.name_out())
+
+
+@lru_cache(maxsize=64)
+def observe_graph(cam: StereoCamera, n: int) -> ca.Function:
+    """``observe_n(r, R, X (3 x n)) -> (Y (3 x n), S (9 x n), observed (1 x n), slack (1 x n))``:
+    :func:`sx_observe` of every column of X; column i of S is Σᵢ column-major."""
+    r, R, x = ca.SX.sym("r", 3), ca.SX.sym("R", 3, 3), ca.SX.sym("X", 3)
+    kernel = ca.Function("observe_kernel", [r, R, x], list(sx_observe(cam, r, R, x)),
+                         ["r", "R", "X"], ["Y", "S", "observed", "slack"])
+    return _mapped_over_targets(f"observe_{int(n)}", kernel, n, 2)
+
+
+def sx_max_eig_sym3_safe(X):
+    """:func:`sx_max_eig_sym3`, and the mean of the diagonal for a multiple of the identity (where
+    the closed form divides by zero)."""
+    q = ca.trace(X) / 3
+    p1 = X[0, 1] ** 2 + X[0, 2] ** 2 + X[1, 2] ** 2
+    p2 = (X[0, 0] - q) ** 2 + (X[1, 1] - q) ** 2 + (X[2, 2] - q) ** 2 + 2 * p1
+    iso = p2 <= 0
+    return ca.if_else(iso, q, sx_max_eig_sym3(ca.if_else(iso, ca.DM.eye(3) + ca.diag(ca.DM([1, 0, 0])), X)))
+
+
+@lru_cache(maxsize=64)
+def guard_graph(cam: StereoCamera, n: int) -> ca.Function:
+    """``guard_n(r, R, X (3 x n), C (9 x n)) -> (slack (1 x n), lam (1 x n))``: for predicted
+    targets X with position covariances C (column-major per target), the smallest signed slack of
+    (14) of each from pose (r, R) and the largest eigenvalue of each C (the realization's safety
+    margin needs both)."""
+    r, R, x, Cv = ca.SX.sym("r", 3), ca.SX.sym("R", 3, 3), ca.SX.sym("X", 3), ca.SX.sym("C", 9)
+    q = ca.mtimes(R.T, x - r)
+    w, b, f = cam.width, cam.baseline, cam.focal
+    slack = ca.fmin(ca.fmin((w * q[2] - b * f) / (2 * f) - ca.fabs(q[0]), w * q[2] / (2 * f) - ca.fabs(q[1])),
+                    q[2] - b * f / w)
+    lam = sx_max_eig_sym3_safe(ca.reshape(Cv, 3, 3))
+    kernel = ca.Function("guard_kernel", [r, R, x, Cv], [slack, lam], ["r", "R", "X", "C"], ["slack", "lam"])
+    return _mapped_over_targets(f"guard_{int(n)}", kernel, n, 2)
+
+
 # ------------------------------------------------------------------------------- camera Functions
 @dataclass
 class CameraGraphs:

@@ -55,3 +55,20 @@ def test_planner_paths_agree(cam, rng, monkeypatch):
     np.testing.assert_allclose(fast.position, slow.position, rtol=0, atol=1e-14)
     assert fast.iterations == slow.iterations
     assert abs(fast.value_after - slow.value_after) <= 1e-15 * slow.value_after
+
+
+def test_inlined_min_max_keep_ieee_semantics():
+    """The compiled fmin/fmax (inlined expressions instead of libm calls) agree with CasADi's
+    virtual machine on ordinary numbers, infinities and NaN arguments (NaN yields the other one)."""
+    x, y = ca.SX.sym("x"), ca.SX.sym("y")
+    F = ca.Function("minmax_check", [x, y], [ca.fmin(x, y), ca.fmax(x, y), ca.fmin(ca.fmax(x, 0), y)])
+    G = comp.compiled(F)
+    code = comp._inline_minmax(b"{ return fmin(x, y); } { return fmax(x, y); }")
+    assert b"fmin(" not in code and b"fmax(" not in code
+    vals = [-2.5, -0.0, 0.0, 1.0, 3.0, np.inf, -np.inf, np.nan]
+    for a in vals:
+        for b in vals:
+            want = [float(v) for v in F(a, b)]
+            got = [float(v) for v in G(a, b)]
+            for u, v in zip(want, got, strict=True):
+                assert (np.isnan(u) and np.isnan(v)) or u == v, (a, b, want, got)

@@ -1,7 +1,7 @@
 import casadi as ca
 import numpy as np
 
-from mnbv_opt.symbolic import exp_so3, sx_criterion, sx_exp_so3, sx_fused
+from mnbv_opt.symbolic import exp_so3, sx_criterion, sx_exp_so3, sx_fused, sx_rint
 
 from conftest import random_spd
 
@@ -37,3 +37,14 @@ def test_exp_so3_is_rotation_and_smooth_at_identity(rng):
     # derivative at the identity is the generator of so(3)
     _, dR0 = f(np.zeros(3))
     np.testing.assert_allclose(np.array(dR0)[:, 2].reshape(3, 3, order="F"), [[0, -1, 0], [1, 0, 0], [0, 0, 0]])
+
+
+def test_sx_rint_is_numpy_rint(rng):
+    """Ties to even, the 0.5 - ulp case, large magnitudes and random values, as numpy.rint."""
+    x = ca.SX.sym("x")
+    F = ca.Function("rint", [x], [sx_rint(x)])
+    special = [0.5, 1.5, 2.5, -0.5, -1.5, -2.5, 0.49999999999999994, -0.49999999999999994,
+               3.4999999999999996, 2.0**52 - 0.5, 1e15 + 0.5, 0.0, 7.2, -7.7]
+    v = np.concatenate([special, rng.normal(size=20000) * 2000, np.arange(-3000, 3000) + 0.5])
+    got = np.array(F.map(v.size)(v.reshape(1, -1))).ravel()
+    np.testing.assert_array_equal(got, np.rint(v))
