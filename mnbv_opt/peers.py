@@ -7,8 +7,9 @@ that they reach the same answers (an independent computation of the same method)
 - :func:`numpy_next_best_view`: Proposition 3.1's gradient with the closed-form ∂Σ/∂p, RK4 on the
   arclength flow with the same step doubling as :class:`mnbv_opt.relative.NBVPlanner`;
 - :func:`numpy_realize_flow`: the paper's analytic gradients (21)-(25), ``scipy.linalg.expm`` for
-  the rotation, and the step control of :func:`mnbv_opt.realize_flow.realize_flow` (accept iff ψ̂
-  decreases and every signed slack of (14) exceeds the margin; grow/shrink Δt; travel cap);
+  the rotation, and the integrator and step control of :func:`mnbv_opt.realize_flow.realize_flow`
+  (linearly implicit Euler with ψ's Jacobian, local error control; accept iff ψ̂ decreases, every
+  signed slack of (14) exceeds the margin and the step is accurate; travel cap; the same stops);
 - :func:`pymanopt_realize`: pymanopt's steepest descent on ψ̂ over
   ``Product([Euclidean(3), SpecialOrthogonalGroup(3)])`` (optional: needs ``pymanopt``).
 """
@@ -91,6 +92,38 @@ def _barrier_state(spec: RealizationSpec, r, R):
     return psi_hat, psi, margin, g_r, g_R
 
 
+def _skew(w) -> np.ndarray:
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def _vee(S) -> np.ndarray:
+    return np.array([S[2, 1], S[0, 2], S[1, 0]])
+
+
+def _psi_field(spec: RealizationSpec, r, R):
+    """ψ's gradients (21) at (r, R): ``(∇_r ψ, w_ψ)`` with ``∇_R ψ = skew(w_ψ)``, and ``u``."""
+    d = r - spec.objective
+    u = R.T @ d
+    return 2 * (R @ spec.view + d), np.cross(spec.view, u), u
+
+
+def _w_solve(spec: RealizationSpec, r, R, h, G):
+    """``-h (I + h J_ψ)⁻¹ G`` with the 6x6 Jacobian of ψ's field written out (21) and a generic
+    dense solve (the compiled flow reduces it to a Sherman-Morrison formula)."""
+    K, p = spec.gain, spec.view
+    _, _, u = _psi_field(spec, r, R)
+    P = _skew(p)
+    J = np.block([[2 * K * np.eye(3), -2 * K * R @ P], [P @ R.T, P @ _skew(u)]])
+    return np.linalg.solve(np.eye(6) + h * J, -h * G)
+
+
+def _balance(spec: RealizationSpec, r, R, g_r, w) -> float:
+    g_psi, w_psi, _ = _psi_field(spec, r, R)
+    K = spec.gain
+    den = K * (g_psi @ g_psi) + 2 * (w_psi @ w_psi)
+    return abs(K * (g_psi @ g_r) + 2 * (w_psi @ w)) / den if den > 0 else math.inf
+
+
 def numpy_realize_flow(
     spec: RealizationSpec,
     *,
@@ -102,21 +135,26 @@ def numpy_realize_flow(
     stall_steps: int = rf.STALL_STEPS,
     stall_rtol: float = rf.STALL_RTOL,
     stall_hat_rtol: float = rf.STALL_HAT_RTOL,
+    balance_tol: float = rf.BALANCE_TOL,
+    step_tol: float = rf.STEP_TOL,
     dt0: float | None = None,
 ) -> Realization:
-    """The barrier flow (20) step by step in NumPy/SciPy with the step control of the compiled flow."""
+    """The barrier flow (20) step by step in NumPy/SciPy with the step control of the compiled flow:
+    the linearly implicit Euler step with ψ's Jacobian (6x6 ``numpy.linalg.solve``), its local error
+    estimate, ``scipy.linalg.expm`` for the rotation, the same acceptance, Δt control and stops."""
     t0 = time.perf_counter()
     spec.check_start()
-    K = spec.gain
+    K, p_len2 = spec.gain, float(spec.view @ spec.view)
     travel = math.inf if max_travel is None else float(max_travel)
     r, R = spec.position.copy(), spec.rotation.copy()
     dt = rf.DT0 if dt0 is None else float(dt0)
     f, psi, margin, g_r, g_R = _barrier_state(spec, r, R)
     path, it, acc, status = 0.0, 0, 0, ""
     psi_ref, stall = psi, 0
+    bal = _balance(spec, r, R, g_r, _vee(g_R))
     while True:
         gn = math.sqrt(g_r @ g_r + np.sum(g_R * g_R))
-        if gn < grad_tol or psi < view_tol or (stall_steps > 0 and stall >= stall_steps):
+        if gn < grad_tol or psi < view_tol or bal < balance_tol or (stall_steps > 0 and stall >= stall_steps):
             status = "converged"
             break
         if it >= max_iter:
@@ -126,33 +164,43 @@ def numpy_realize_flow(
         if remaining <= 0:
             status = "travel_limit"
             break
-        kg = K * float(np.linalg.norm(g_r))
-        capped = kg * dt > remaining
-        dt_eff = remaining / max(kg, 1e-300) if capped else dt
-        r_c = r - dt_eff * K * g_r
-        R_c = R @ expm(-dt_eff * g_R)
+        w = _vee(g_R)
+        G = np.concatenate([K * g_r, w])
+        d = _w_solve(spec, r, R, dt, G)
+        len_r = float(np.linalg.norm(d[:3]))
+        capped = len_r > remaining
+        scale = remaining / max(len_r, 1e-300) if capped else 1.0
+        dt_eff = scale * dt
+        r_c = r + scale * d[:3]
+        R_c = R @ expm(_skew(scale * d[3:]))
         it += 1
         f_c, psi_c, m_c, g_rc, g_Rc = _barrier_state(spec, r_c, R_c)
+        w_c = _vee(g_Rc)
+        e = _w_solve(spec, r, R, dt, np.concatenate([K * g_rc, w_c]) - G)
+        err = 0.5 * math.sqrt(e[:3] @ e[:3] + p_len2 * (e[3:] @ e[3:]))
+        ok_err = step_tol <= 0 or err <= step_tol
+        fac = rf.GROW if step_tol <= 0 else min(rf.GROW, max(rf.SHRINK, 0.9 * math.sqrt(step_tol / max(err, 1e-300))))
         dec = f - f_c
-        if m_c > spec.margin and dec > 0:
+        if m_c > spec.margin and dec > 0 and ok_err:
             acc += 1
             path += float(np.linalg.norm(r_c - r))
-            # as the compiled step: progress (ψ down by stall_rtol or ψ̂ by stall_hat_rtol) resets both
-            if psi_c < psi_ref * (1 - stall_rtol) or dec > stall_hat_rtol * abs(f):
+            # as the compiled step: progress (ψ down by stall_rtol or ψ̂ at a rate above stall_hat_rtol)
+            if psi_c < psi_ref * (1 - stall_rtol) or dec > stall_hat_rtol * abs(f) * dt_eff:
                 psi_ref, stall = psi_c, 0
             else:
                 stall += 1
             r, R, f, psi, margin, g_r, g_R = r_c, R_c, f_c, psi_c, m_c, g_rc, g_Rc
+            bal = _balance(spec, r, R, g_r, w_c)
             if capped:
                 status = "travel_limit"
                 break
-            dt = min(rf.GROW * dt, rf.DT_MAX)
+            dt = min(fac * dt, rf.DT_MAX)
             if dec < psi_tol:
                 status = "converged"
                 break
         else:
             pred_next = rf.SHRINK * dt_eff * (K * float(g_r @ g_r) + float(np.sum(g_R * g_R)))
-            dt = rf.SHRINK * dt
+            dt = (rf.SHRINK if ok_err else min(fac, 0.9)) * dt
             if pred_next < psi_tol:
                 status = "converged"
                 break

@@ -2,40 +2,55 @@
 
 The barrier objective (19) is ``ψ̂(r, R) = ψ(r, R) + (ρ/n) Σᵢ Σⱼ 1/φᵢⱼ`` with ψ of (13) and the
 squared field-of-view functions φ of (17). The flow (20) is ``ṙ = -K ∇_r ψ̂``, ``Ṙ = -R ∇_R ψ̂``
-with the gradients (21)-(25); here it is integrated on R³ × SO(3) by explicit steps
+with the gradients (21)-(25), ``∇_R ψ̂ = skew(w)``. In local coordinates ``z = (δr, θ)`` of the pose
+``(r + δr, R Exp(θ))`` it reads ``ż = -G``, ``G = (K ∇_r ψ̂, w)``.
 
-    r ← r - Δt K ∇_r ψ̂,    R ← R · Exp(-Δt ∇_R ψ̂)        (Exp by Rodrigues' formula),
+**Integration.** The flow is stiff: ψ's part of G has two modes with rates ~2|p_o|² (the camera
+turning to put the objective on the view; 3-25 on Olympic-like instances) while the barrier moves
+the camera along ψ's minimizers at rates 10³ times slower, so explicit Euler needs Δt below the
+fast modes' stability limit and hundreds of steps per frame. Each step here is a linearly implicit
+(W-method) Euler step with ψ's Jacobian J_ψ (:func:`mnbv_opt.symbolic.sx_w_step`):
 
-so R stays a rotation to rounding (∇_R ψ̂ is skew). Step control: a step is accepted only if it
-decreases ψ̂ **and** keeps every target strictly inside the signed field-of-view set (14) (all five
-linear slacks of every target above the safety margin). The squared φ of (17) are positive again
-in the mirrored region behind the camera, so ``φ > 0`` alone would let a large step jump there
-(MODEL.md). A rejected step keeps the pose and shrinks Δt; an accepted one grows it. With a travel
-limit each step's translation is capped (same direction, shorter step) so that the camera path
-never exceeds it.
+    δ = -Δt (I + Δt J_ψ)⁻¹ G,    r ← r + δr,    R ← R · Exp(δθ)        (Exp by Rodrigues' formula),
 
-Speed: one complete controlled step (Rodrigues candidate, barrier value and gradients at the
-candidate, acceptance test, Δt adaptation, travel accounting, stopping tests) is one CasADi graph,
-built once per ``(camera, n)``: SX for small n; for large n an MX graph around the per-target
-kernel mapped over the targets (:func:`mnbv_opt.symbolic.barrier_graphs`), so its size does not
-grow with n. A chunk of N steps is one Function — N calls of the step compiled to C by
-:mod:`mnbv_opt.compiled` (or, without a compiler, the N steps unrolled in SX for CasADi's virtual
-machine) — called through ``Function.buffer()``; Python only tests the status between chunks. All
-instance data (targets, ``p_o``, ``x̂_o``, ρ, K, margin, travel, tolerances) are inputs, so the
-Functions are reused across instances. The state (one column of a chunk's output) is laid out as
-in :data:`STATE`; a stopped state passes through the remaining steps of its chunk unchanged.
+so R stays a rotation to rounding, ψ's fast modes are damped for any Δt, and for small Δt it is the
+explicit step. Δt is chosen by the local error estimate ``½ Δt (I + Δt J_ψ)⁻¹ ΔG`` (ΔG the change of
+G over the step; the usual filtered estimate for Rosenbrock-Euler), in metres of camera position
+and of the view's lever ``|p_o| |θ|``, against ``step_tol``: the integrated path follows the flow
+(20) itself (the tests compare the travel-limited endpoint with scipy's Radau), with tens of steps
+per frame instead of hundreds.
 
-Behaviour worth knowing (Olympic-like instances, paper's ρ = 1e-2, K = 0.1): the rotation block is
-much stiffer than the translation block (K = 0.1), so the accepted Δt hovers near the explicit
-stability limit (~0.02-0.15) and ψ needs some 50-500 steps to settle. Its floor is not 0: where ∇_r ψ̂ = 0, ``2 (R p_o - x̂_o + r) =
-(ρ/n) R Σᵢ aᵢ`` (the barrier pushes the camera back), so ψ settles near ``((ρ/2n) |Σᵢ aᵢ|)²``:
-~4e-7 m² on the bundled Olympic instance (targets 4.4-4.9 m away), 5e-5 to 1e-4 m² (7-10 mm)
-for targets 1.5-3 m away, both with ρ = 1e-2; it scales with ρ². The
-minimizer of ψ̂ along ψ's family of minimizers is often metres away (the barrier prefers other
-orientations), so after ψ has settled the flow keeps drifting slowly: without a travel limit it
-usually ends at ``max_iter``, and with one it spends most of its steps using up the budget in
-that drift (the bundled Olympic instance: ψ < 1e-6 m² after ~150 steps, the 3.33 cm budget used
-up after ~6000). ``view_tol`` stops it when the view is realized.
+**Step control.** A step is accepted only if it decreases ψ̂, keeps every target strictly inside the
+signed field-of-view set (14) (all five linear slacks of every target above the safety margin) and
+its error estimate is within ``step_tol``. The squared φ of (17) are positive again in the mirrored
+region behind the camera, so ``φ > 0`` alone would let a large step jump there (MODEL.md). A
+rejected step keeps the pose and shrinks Δt; an accepted one sets the next Δt from the error model.
+With a travel limit a step's translation is capped (the same step, shortened) so that the camera
+path never exceeds it.
+
+**Stops.** Gradient norm, decrease of ψ̂ below ``psi_tol``, ``max_iter``, the travel limit, ψ below
+``view_tol`` (the view realized), and two for "the view realized as closely as the barrier allows":
+*balance* (default): the flow changes ψ at less than ``balance_tol`` (1 %) of the rate ψ alone would
+(:func:`_balance`); *stall*: 50 accepted steps with ψ down by less than 0.1 % and ψ̂ falling at a
+rate below 1e-5 per unit of flow time. Why they are needed: ψ's floor is not 0. Where ∇_r ψ̂ = 0,
+``2 (R p_o - x̂_o + r) = (ρ/n) R Σᵢ aᵢ`` (the barrier pushes the camera back), so ψ settles near
+``((ρ/2n) |Σᵢ aᵢ|)²``: ~4e-7 m² on the bundled Olympic instance (targets 4.4-4.9 m away), 5e-5 to
+1e-4 m² for targets 1.5-3 m away, both with ρ = 1e-2; it scales with ρ². The minimizer of ψ̂ along
+ψ's family of minimizers is often metres away (10 m on the bundled Olympic instance), so after ψ has
+settled the flow keeps drifting; without these stops it ends at ``max_iter`` or the travel limit.
+The hybrid simulation turns them off (:data:`mnbv_opt.simulation.FLOW_KW`): a frame moves the camera
+until the view is realized or the frame's travel is used up, as in the paper.
+
+Speed: one complete controlled step (the W-step, Rodrigues, barrier value and gradients at the
+candidate, error estimate, acceptance test, Δt adaptation, travel accounting, stopping tests) is
+one CasADi graph, built once per ``(camera, n)``: SX for small n; for large n an MX graph around the
+per-target kernel mapped over the targets (:func:`mnbv_opt.symbolic.barrier_graphs`), so its size
+does not grow with n. A chunk of N steps is one Function — N/4 calls of 4 inlined steps compiled to
+C by :mod:`mnbv_opt.compiled` (or, without a compiler, the N steps unrolled in SX for CasADi's
+virtual machine) — called through ``Function.buffer()``; Python only tests the status between chunks.
+All instance data (targets, ``p_o``, ``x̂_o``, ρ, K, margin, travel, tolerances) are inputs, so the
+Functions are reused across instances. The state (one column of a chunk's output) is laid out as in
+:data:`STATE`; a stopped state passes through the remaining steps of its chunk unchanged.
 """
 
 from __future__ import annotations
@@ -53,7 +68,7 @@ from mnbv_opt.camera import StereoCamera
 from mnbv_opt.compiled import compile_enabled, compiled
 from mnbv_opt.errors import InputError
 from mnbv_opt.realization import Realization, RealizationSpec
-from mnbv_opt.symbolic import barrier_graphs, sx_exp_so3
+from mnbv_opt.symbolic import barrier_graphs, sx_exp_so3, sx_w_step
 
 # ------------------------------------------------------------------------------ state and statuses
 #: index of each entry of the flow state vector (R is stored column-major).
@@ -74,11 +89,14 @@ STATE = {
     "last_accepted": 27,  # 1 if the step that produced this column was accepted
     "psi_ref": 28,  # ψ at the last accepted step that decreased it by more than stall_rtol
     "stall": 29,  # accepted steps since then
+    "balance": 30,  # |dψ/dt| along the flow over its rate under ψ alone (see :func:`_balance`)
 }
-NX = 30
+NX = 31
+_I_MARGIN, _I_STATUS, _I_ACC = STATE["margin"], STATE["status"], STATE["last_accepted"]
 
 #: status codes of the state vector and their names in :class:`Realization`.
-STATUS = {1: "converged", 2: "converged", 3: "travel_limit", 4: "max_iter", 5: "converged", 6: "converged"}
+STATUS = {1: "converged", 2: "converged", 3: "travel_limit", 4: "max_iter", 5: "converged", 6: "converged",
+          7: "converged"}
 _STATUS_DETAIL = {
     1: "gradient norm below grad_tol",
     2: "change of the barrier objective below psi_tol",
@@ -86,38 +104,56 @@ _STATUS_DETAIL = {
     4: "iteration cap reached",
     5: "psi below view_tol (view realized)",
     6: "stalled: neither psi nor psi_hat improving (view realized as closely as the barrier allows)",
+    7: "balanced: the barrier holds psi at its floor (view realized as closely as the barrier allows)",
 }
 
 # parameter vector after the 3n target coordinates
 _PAR = ("p_o", "x_o", "rho", "gain", "margin", "max_travel", "grad_tol", "psi_tol", "max_iter",
-        "grow", "shrink", "dt_max", "view_tol", "stall_rtol", "stall_steps", "stall_hat_rtol")
-_NPAR = 20
+        "grow", "shrink", "dt_max", "view_tol", "stall_rtol", "stall_steps", "stall_hat_rtol", "balance_tol", "step_tol")
+_NPAR = 22
 
-#: default step control: initial Δt, growth on acceptance, shrink on rejection, Δt cap. On
-#: Olympic-like instances grow 1.2 / shrink 0.2 reaches a 3.33 cm travel limit in ~30% fewer steps
-#: than 1.5 / 0.5: the accepted Δt hovers near the stability limit set by the rotation block.
+#: default step control: initial Δt, largest growth factor after an accepted step (the error model
+#: sets it, within [SHRINK, GROW]), shrink factor after a step rejected for ψ̂ or the field of view,
+#: Δt cap (a guard: the error control keeps Δt far below it)
 DT0 = 0.2
-GROW = 1.2
+GROW = 2.0
 SHRINK = 0.2
-DT_MAX = 1e6
+DT_MAX = 1e3
 #: largest chunk (steps per CasADi call); :func:`default_chunk` shortens it for many targets.
 CHUNK = 32
 _BIG = 1e300  # stands for "no travel limit" inside the graph
-#: default stall stop: "view realized as closely as the barrier allows" once STALL_STEPS accepted
-#: steps in a row have neither lowered ψ by a relative STALL_RTOL (since the last step that did) nor
-#: lowered ψ̂ by a relative STALL_HAT_RTOL (in that step). The barrier keeps ψ off 0 and, past
-#: that point, the flow only drifts along ψ's minimizers with ψ̂ falling by ~1e-7 per step; on a
-#: field-of-view-binding instance ψ rises while ψ̂ still falls fast, so the flow goes on until ψ̂
-#: settles (see the module notes; 0 steps: off).
+#: stall stop: "view realized as closely as the barrier allows" once STALL_STEPS accepted steps in a
+#: row have neither lowered ψ by a relative STALL_RTOL (since the last step that did) nor lowered ψ̂
+#: at a rate above STALL_HAT_RTOL (relative, per unit of flow time, in that step); 0 steps: off.
 STALL_STEPS = 50
 STALL_RTOL = 1e-3
 STALL_HAT_RTOL = 1e-5
+#: default balance stop: "view realized as closely as the barrier allows" once the flow changes ψ at
+#: less than 1 % of the rate ψ alone would (:func:`_balance`; 0: off)
+BALANCE_TOL = 1e-2
+#: default local error per step of the flow's integration (m; :func:`_build_pieces`, step 4b)
+STEP_TOL = 1e-4
 _START_TOL = 1e-9  # m: below margin + this, the start is checked by RealizationSpec.check_start
 
 
 # ------------------------------------------------------------------------------------- graphs
+def _balance(r, R, p_o, x_o, K, g_r, w):
+    """How much the flow still changes ψ: ``|⟨∇ψ, ∇ψ̂⟩| / ⟨∇ψ, ∇ψ⟩`` in the flow's metric
+    (``⟨a, b⟩ = K a_r·b_r + 2 a_w·b_w``, the ``2`` from ``‖skew(w)‖_F² = 2|w|²``), i.e. ``|dψ/dt|``
+    along the flow (20) over its rate under ψ alone (1 far from the view, 0 where the barrier balances
+    ψ's pull). Where it is small the barrier holds ψ at its floor and what is left of the flow is a
+    drift along ψ's minimizers; unlike a stall test on ψ̂'s decrease per step it does not depend on
+    the step size. SX or MX; +inf where ∇ψ = 0."""
+    d = r - x_o
+    g_psi = 2 * (ca.mtimes(R, p_o) + d)
+    w_psi = ca.cross(p_o, ca.mtimes(R.T, d))
+    num = K * ca.dot(g_psi, g_r) + 2 * ca.dot(w_psi, w)
+    den = K * ca.dot(g_psi, g_psi) + 2 * ca.dot(w_psi, w_psi)
+    return ca.if_else(den > 0, ca.fabs(num) / ca.if_else(den > 0, den, 1.0), ca.inf)
+
+
 def _scalars(q):
-    """Name the 20 scalar parameters (after the targets): ``p_o``, ``x_o`` and the entries of _PAR."""
+    """Name the 22 scalar parameters (after the targets): ``p_o``, ``x_o`` and the entries of _PAR."""
     out = {"p_o": q[0:3], "x_o": q[3:6]}
     for k, name in enumerate(_PAR[2:]):
         out[name] = q[6 + k]
@@ -146,17 +182,21 @@ def _build_pieces() -> tuple[ca.Function, ca.Function]:
     conv_g = gn < P["grad_tol"]
     realized = s[STATE["psi"]] < P["view_tol"]
     stalled = ca.logic_and(P["stall_steps"] > 0, s[STATE["stall"]] >= P["stall_steps"])
+    balanced = s[STATE["balance"]] < P["balance_tol"]
     hit_iter = it >= P["max_iter"]
     remaining = P["max_travel"] - path
     no_travel = remaining <= 0
-    stop_now = ca.logic_or(ca.logic_or(ca.logic_or(conv_g, realized), stalled), ca.logic_or(hit_iter, no_travel))
+    stop_now = ca.logic_or(ca.logic_or(ca.logic_or(conv_g, realized), ca.logic_or(stalled, balanced)),
+                           ca.logic_or(hit_iter, no_travel))
     attempt = ca.logic_and(running, ca.logic_not(stop_now))
-    # 2.-3. travel cap (same direction, shorter step) and the candidate of the discretized flow (20)
-    kg = K * ca.norm_2(g_r)
-    capped = kg * dt > remaining
-    dt_eff = ca.if_else(capped, remaining / ca.fmax(kg, 1e-300), dt)
-    r_c = r - dt_eff * K * g_r
-    R_c = ca.mtimes(R, sx_exp_so3(-dt_eff * w))
+    # 2.-3. the linearly implicit step of the flow (20) and the travel cap (the same step, shortened)
+    d_r, d_t = sx_w_step(r, R, P["p_o"], P["x_o"], K, dt, K * g_r, w)
+    len_r = ca.norm_2(d_r)
+    capped = len_r > remaining
+    scale = ca.if_else(capped, remaining / ca.fmax(len_r, 1e-300), 1.0)
+    dt_eff = scale * dt  # the step's flow time, to first order
+    r_c = r + scale * d_r
+    R_c = ca.mtimes(R, sx_exp_so3(scale * d_t))
     propose = ca.Function(
         "flow_propose", [s, q], [r_c, ca.vec(R_c), dt_eff, capped, attempt],
         ["s", "q"], ["r_c", "R_c", "dt_eff", "capped", "attempt"],
@@ -166,17 +206,26 @@ def _build_pieces() -> tuple[ca.Function, ca.Function]:
     r_c, vR_c = ca.SX.sym("r_c", 3), ca.SX.sym("R_c", 9)
     f_c, psi_c, m_c = ca.SX.sym("psi_hat_c"), ca.SX.sym("psi_c"), ca.SX.sym("margin_c")
     g_c, w_c = ca.SX.sym("g_c", 3), ca.SX.sym("w_c", 3)
-    # 5. acceptance: ψ̂ decreases and the candidate is strictly inside the signed set (14)
+    # 4b. local error of the step: half the W-filtered change of the field over the step (for
+    # Rosenbrock-Euler the standard estimate; stiff modes of ψ are damped by the filter, the rest is
+    # the O(h²) error of Euler), in metres of camera position and of the view's lever |p_o| θ
+    e_r, e_t = sx_w_step(r, R, P["p_o"], P["x_o"], K, dt, K * (g_c - g_r), w_c - w)  # W as in the step
+    err = 0.5 * ca.sqrt(ca.dot(e_r, e_r) + ca.dot(P["p_o"], P["p_o"]) * ca.dot(e_t, e_t))
+    tol = P["step_tol"]
+    ok_err = ca.logic_or(tol <= 0, err <= tol)
+    # next step from the error model (err ∝ h²), limited to [shrink, grow]
+    fac = ca.if_else(tol <= 0, P["grow"], ca.fmin(P["grow"], ca.fmax(P["shrink"], 0.9 * ca.sqrt(tol / ca.fmax(err, 1e-300)))))
+    # 5. acceptance: ψ̂ decreases, the candidate is strictly inside the signed set (14), the step is accurate
     dec = f - f_c
-    accept = ca.logic_and(attempt, ca.logic_and(m_c > P["margin"], dec > 0))
+    accept = ca.logic_and(attempt, ca.logic_and(ca.logic_and(m_c > P["margin"], dec > 0), ok_err))
     gn_c = ca.sqrt(ca.dot(g_c, g_c) + 2 * ca.dot(w_c, w_c))
     step_len = ca.norm_2(r_c - r)
     shrink = P["shrink"]
     pred_next = shrink * dt_eff * (K * ca.dot(g_r, g_r) + 2 * ca.dot(w, w))  # first-order decrease
     dt_new = ca.if_else(
         accept,
-        ca.if_else(capped, dt, ca.fmin(P["grow"] * dt, P["dt_max"])),
-        ca.if_else(attempt, shrink * dt, dt),
+        ca.if_else(capped, dt, ca.fmin(fac * dt, P["dt_max"])),
+        ca.if_else(attempt, ca.if_else(ok_err, shrink, ca.fmin(fac, 0.9)) * dt, dt),
     )
     # 6. status
     st_attempt = ca.if_else(
@@ -186,8 +235,8 @@ def _build_pieces() -> tuple[ca.Function, ca.Function]:
     )
     st_new = ca.if_else(
         ca.logic_not(running), status,
-        ca.if_else(conv_g, 1, ca.if_else(realized, 5, ca.if_else(stalled, 6, ca.if_else(
-            hit_iter, 4, ca.if_else(no_travel, 3, st_attempt))))),
+        ca.if_else(conv_g, 1, ca.if_else(realized, 5, ca.if_else(balanced, 7, ca.if_else(stalled, 6, ca.if_else(
+            hit_iter, 4, ca.if_else(no_travel, 3, st_attempt)))))),
     )
 
     def pick(new, old):
@@ -196,7 +245,7 @@ def _build_pieces() -> tuple[ca.Function, ca.Function]:
     # stall bookkeeping: an accepted step makes progress if it lowers ψ by more than stall_rtol
     # (relative to the last such step) or ψ̂ by more than stall_hat_rtol (relative, this step)
     psi_ref, stall = s[STATE["psi_ref"]], s[STATE["stall"]]
-    progress = ca.logic_or(psi_c < psi_ref * (1 - P["stall_rtol"]), dec > P["stall_hat_rtol"] * ca.fabs(f))
+    progress = ca.logic_or(psi_c < psi_ref * (1 - P["stall_rtol"]), dec > P["stall_hat_rtol"] * ca.fabs(f) * dt_eff)
 
     s_new = ca.vertcat(
         pick(r_c, r), pick(vR_c, s[STATE["R"]]), dt_new, pick(path + step_len, path),
@@ -204,6 +253,7 @@ def _build_pieces() -> tuple[ca.Function, ca.Function]:
         pick(g_c, g_r), pick(w_c, w), pick(gn_c, gn),
         it + attempt, acc + accept, st_new, accept,
         pick(ca.if_else(progress, psi_c, psi_ref), psi_ref), pick(ca.if_else(progress, 0, stall + 1), stall),
+        pick(_balance(r_c, ca.reshape(vR_c, 3, 3), P["p_o"], P["x_o"], K, g_c, w_c), s[STATE["balance"]]),
     )
     decide = ca.Function(
         "flow_decide", [s, q, dt_eff, capped, attempt, r_c, vR_c, f_c, psi_c, m_c, g_c, w_c], [s_new]
@@ -245,15 +295,18 @@ def _build_step(cam: StereoCamera, n: int) -> tuple[ca.Function, ca.Function]:
     dt0 = sym("dt0")
     f0, psi0, m0, g0, w0 = core(pose[:3], ca.reshape(pose[3:], 3, 3), X, p_o, x_o, rho)
     gn0 = ca.sqrt(ca.dot(g0, g0) + 2 * ca.dot(w0, w0))
+    bal0 = _balance(pose[:3], ca.reshape(pose[3:], 3, 3), p_o, x_o, q[7], g0, w0)
     z = ca.DM.zeros(1)
     init = ca.Function(
         f"flow_init_{n}", [pose, dt0, par],
-        [ca.vertcat(pose, dt0, z, f0, psi0, m0, g0, w0, gn0, z, z, z, z, psi0, z)], ["pose", "dt0", "par"], ["s"],
+        [ca.vertcat(pose, dt0, z, f0, psi0, m0, g0, w0, gn0, z, z, z, z, psi0, z, bal0)], ["pose", "dt0", "par"], ["s"],
     )
 
     r_c, vR_c, dt_eff, capped, attempt = propose(s, q)
     f_c, psi_c, m_c, g_c, w_c = core(r_c, ca.reshape(vR_c, 3, 3), X, p_o, x_o, rho)
     s_new = decide(s, q, dt_eff, capped, attempt, r_c, vR_c, f_c, psi_c, m_c, g_c, w_c)
+    if sym is ca.SX.sym:  # merge what the pieces compute twice (ψ's gradient, the W-solve's matrix)
+        s_new = ca.cse(s_new)
     step = ca.Function(f"flow_step_{n}", [s, par], [s_new], ["s", "par"], ["s_next"])
     return init, step
 
@@ -329,10 +382,43 @@ class _Runner:
         self.S2 = self.S.reshape(N, NX)  # row k: the state after step k+1 of a chunk
         self.targets_view = self.par[: 3 * n].reshape(n, 3)  # row i: target i (= vec of X, 3 x n)
         self.rotation_view = self.pose[3:].reshape(3, 3).T  # R, stored column-major
-        self.scalars = memoryview(self.par)[3 * n :]  # p_o, x_o and the scalars of _PAR
+        self.scalars = self.par[3 * n :]  # p_o, x_o and the scalars of _PAR
+        self._consts = None  # the scalars after max_travel, as last written
         self.build_seconds = time.perf_counter() - t0
         self.calls = 0
         self.lock = threading.Lock()
+
+    def solve(self, targets, view, objective, position, rotation, rho, gain, margin, travel, consts, dt0,
+              record=False, checked=False):
+        """Run the flow from ``(position, rotation)`` to its stop; the caller holds :attr:`lock`.
+
+        ``consts``: the scalars of :data:`_PAR` after ``max_travel`` (grad_tol ... step_tol), a tuple
+        (rewritten only when it changes). Returns ``(s, traces)``: the final state (a copy) and, with
+        ``record``, the list of the accepted states' rows; ``(None, None)`` when the start's smallest
+        signed slack is not clearly above the margin and not ``checked`` (the caller checks the start)."""
+        self.calls += 1
+        np.copyto(self.targets_view, targets)
+        q = self.scalars
+        q[0:3] = view
+        q[3:6] = objective
+        q[6], q[7], q[8], q[9] = rho, gain, margin, travel
+        if consts != self._consts:
+            q[10:] = consts
+            self._consts = consts
+        self.pose[:3] = position
+        self.rotation_view[...] = rotation
+        self.dt0[0] = dt0
+        self._itrig()
+        s, S, trig = self.s, self.S2, self._ctrig
+        if not (checked or s[_I_MARGIN] > margin + _START_TOL):
+            return None, None
+        traces = [s.copy()[None, :]] if record else None
+        while s[_I_STATUS] == 0:
+            trig()
+            if record:
+                traces.append(S[S[:, _I_ACC] == 1].copy())
+            s[:] = S[-1]
+        return s.copy(), traces
 
 
 def default_chunk(n: int) -> int:
@@ -379,6 +465,15 @@ def _runner(cam: StereoCamera, n: int, chunk: int, native: bool) -> _Runner:
 
 
 # ---------------------------------------------------------------------------------- the flow
+def flow_consts(*, grad_tol=1e-10, psi_tol=1e-14, max_iter=20000, view_tol=0.0, stall_rtol=STALL_RTOL,
+                stall_steps=STALL_STEPS, stall_hat_rtol=STALL_HAT_RTOL, balance_tol=BALANCE_TOL,
+                step_tol=STEP_TOL) -> tuple:
+    """The flow's scalar options (the keywords of :func:`realize_flow`, same defaults) as the tuple
+    :meth:`_Runner.solve` takes; not validated (:func:`realize_flow` validates them)."""
+    return (float(grad_tol), float(psi_tol), float(max_iter), GROW, SHRINK, DT_MAX, float(view_tol), float(stall_rtol),
+            float(stall_steps), float(stall_hat_rtol), float(balance_tol), float(step_tol))
+
+
 def realize_flow(
     spec: RealizationSpec,
     *,
@@ -391,6 +486,8 @@ def realize_flow(
     stall_steps: int = STALL_STEPS,
     stall_rtol: float = STALL_RTOL,
     stall_hat_rtol: float = STALL_HAT_RTOL,
+    balance_tol: float = BALANCE_TOL,
+    step_tol: float = STEP_TOL,
     dt0: float | None = None,
     chunk: int | None = None,
     native: bool | None = None,
@@ -412,11 +509,16 @@ def realize_flow(
         the paper's "move until it is realized or the maximum distance is reached". 0 (default):
         off.
     stall_steps, stall_rtol, stall_hat_rtol : stop ("converged") once ``stall_steps`` accepted steps
-        in a row have neither lowered ψ by a relative ``stall_rtol`` nor ψ̂ by a relative
-        ``stall_hat_rtol`` per step (defaults 50, 1e-3, 1e-5): ψ has settled at the floor the
-        barrier leaves and ψ̂ only creeps (the view is realized as closely as ρ allows). ``stall_steps=0``: off;
-        the flow then keeps descending ψ̂ after ψ has settled, drifting along ψ's family of
-        minimizers, until max_travel or max_iter (see the module notes).
+        in a row have neither lowered ψ by a relative ``stall_rtol`` nor ψ̂ at a relative rate above
+        ``stall_hat_rtol`` per unit of flow time (defaults 50, 1e-3, 1e-5). ``stall_steps=0``: off.
+    balance_tol : stop ("converged") once the flow changes ψ at less than this fraction of the rate
+        ψ alone would (default 1e-2): the barrier holds ψ at its floor and the view is realized as
+        closely as ρ allows; 0: off. With both this and the stall stop off the flow keeps
+        descending ψ̂ after ψ has settled, drifting along ψ's family of minimizers, until
+        max_travel, max_iter or ψ̂'s minimizer (see the module notes).
+    step_tol : local error per step of the integration of (20) (m of camera position and of the
+        view's lever, default 1e-4); smaller follows the continuous flow more closely with more
+        steps; 0: no error control (steps limited only by ψ̂ and the field of view).
     dt0 : initial flow step Δt (default :data:`DT0`); ``extra["dt"]`` is the last one, a good
         ``dt0`` for a warm start in the next frame.
     chunk : steps per CasADi call (default :func:`default_chunk`; the Functions are built once
@@ -455,7 +557,8 @@ def realize_flow(
     if not (float(stall_steps).is_integer() and stall_steps >= 0):
         raise InputError(f"stall_steps must be a non-negative integer, got {stall_steps}")
     for name, v in (("grad_tol", grad_tol), ("psi_tol", psi_tol), ("view_tol", view_tol), ("stall_rtol", stall_rtol),
-                    ("stall_hat_rtol", stall_hat_rtol)):
+                    ("stall_hat_rtol", stall_hat_rtol), ("balance_tol", balance_tol),
+                    ("step_tol", step_tol)):
         if not (v >= 0 and math.isfinite(v)):
             raise InputError(f"{name} must be a finite number >= 0, got {v}")
     dt_init = DT0 if dt0 is None else float(dt0)
@@ -466,37 +569,21 @@ def realize_flow(
     if chunk is not None and (int(chunk) != chunk or chunk < 1):
         raise InputError(f"chunk must be a positive integer, got {chunk}")
     run = flow_runner(spec.camera, n, None if chunk is None else int(chunk), native)
+    consts = flow_consts(grad_tol=grad_tol, psi_tol=psi_tol, max_iter=max_iter, view_tol=view_tol, stall_rtol=stall_rtol,
+                         stall_steps=stall_steps, stall_hat_rtol=stall_hat_rtol, balance_tol=balance_tol,
+                         step_tol=step_tol)
+    args = (spec.targets, spec.view, spec.objective, spec.position, spec.rotation, spec.rho, spec.gain, spec.margin,
+            travel, consts, dt_init, record)
     with run.lock:
         built = run.calls == 0
-        run.calls += 1
-
-        np.copyto(run.targets_view, spec.targets)
-        q = run.scalars
-        v, o = spec.view, spec.objective
-        q[0], q[1], q[2], q[3], q[4], q[5] = float(v[0]), float(v[1]), float(v[2]), float(o[0]), float(o[1]), float(o[2])
-        q[6], q[7], q[8], q[9], q[10] = spec.rho, spec.gain, spec.margin, travel, float(grad_tol)
-        q[11], q[12], q[13], q[14], q[15], q[16] = float(psi_tol), float(max_iter), GROW, SHRINK, DT_MAX, float(view_tol)
-        q[17], q[18], q[19] = float(stall_rtol), float(stall_steps), float(stall_hat_rtol)
-        run.pose[:3] = spec.position
-        np.copyto(run.rotation_view, spec.rotation)
-        run.dt0[0] = dt_init
-        run._itrig()
-        s, S, trig = run.s, run.S2, run._ctrig
-        # The start test of (14). The init graph has just computed the smallest signed slack at the
-        # start; spec.check_start() (numpy, ~40 µs) is consulted whenever that is not clearly above the
-        # safety margin, so its InputError naming the target is raised exactly when it would have been.
-        if not s[STATE["margin"]] > spec.margin + _START_TOL:
+        s, traces = run.solve(*args)
+        if s is None:
+            # The start test of (14). The init graph has just computed the smallest signed slack at the
+            # start; spec.check_start() (numpy, ~40 µs) is consulted whenever that is not clearly above
+            # the safety margin, so its InputError naming the target is raised exactly when it would be.
             spec.check_start()
-        i_status, i_acc = STATE["status"], STATE["last_accepted"]
-
-        traces = [s.copy()[None, :]] if record else None
-        while s[i_status] == 0:
-            trig()
-            if record:
-                traces.append(S[S[:, i_acc] == 1].copy())
-            s[:] = S[-1]
-        s = s.copy()
-    code = int(s[i_status])
+            s, traces = run.solve(*args, checked=True)
+    code = int(s[_I_STATUS])
     # the one-off construction of the compiled Functions (first use of this camera and n in the
     # process) is reported in extra["build_seconds"], not in the realization's time
     seconds = time.perf_counter() - t_start - (run.build_seconds if built else 0.0)
@@ -599,6 +686,7 @@ def barrier_value(spec: RealizationSpec, r, R) -> tuple[float, float, float]:
 
 __all__ = [
     "realize_flow",
+    "flow_consts",
     "barrier_gradient_analytic",
     "barrier_gradient_ad",
     "barrier_value",

@@ -44,7 +44,6 @@ starts (common random numbers).
 
 from __future__ import annotations
 
-import inspect
 import math
 import os
 import threading
@@ -85,8 +84,11 @@ NBV_TOL = 1e-6
 #: of the next best view (the paper: "move until the view is realized or the maximum distance")
 VIEW_TOL = 1e-6
 
-#: realize_flow keywords used when available: dt0 (warm-started step size), view_tol
-_FLOW_KW: dict | None = None
+#: how a frame runs the barrier flow: as the paper's hybrid system, "move until the view is realized
+#: (ψ < VIEW_TOL) or the maximum distance is reached", so the single-instance stops that cut the
+#: flow's drift along ψ's minimizers short (stall, balance) are off: the frame's travel is used to
+#: keep lowering ψ̂ (docs/simulation.md)
+FLOW_KW = {"view_tol": VIEW_TOL, "stall_steps": 0, "balance_tol": 0.0}
 
 
 # ------------------------------------------------------------------------------------ pieces
@@ -380,16 +382,6 @@ class RunResult:
         return int((~self.observed).sum())
 
 
-def _flow_kwargs() -> dict:
-    global _FLOW_KW
-    if _FLOW_KW is None:
-        from mnbv_opt.realize_flow import realize_flow
-
-        params = inspect.signature(realize_flow).parameters
-        _FLOW_KW = {"dt0": "dt0" in params, "view_tol": "view_tol" in params}
-    return _FLOW_KW
-
-
 def simulate_run(
     scn: Scenario,
     objective: str,
@@ -418,13 +410,12 @@ def simulate_run(
     bank = filter_bank(model, n)
     rho_f, gain_f = float(scn.rho), float(scn.gain)
     travel_limit = scn.max_travel
-    use_dt0, flow_kw = False, {}
     if realize == "flow":
-        from mnbv_opt.realize_flow import realize_flow
+        from mnbv_opt.realize_flow import DT0, STATE, flow_consts, flow_runner, realize_flow
+        from mnbv_opt.realize_flow import STATUS as FLOW_STATUS
 
-        kw_ok = _flow_kwargs()
-        use_dt0 = kw_ok["dt0"]
-        flow_kw = {"view_tol": VIEW_TOL} if kw_ok["view_tol"] else {}
+        consts_f = flow_consts(**FLOW_KW)
+        _F_MARGIN, _F_PSI_HAT, _F_STATUS = STATE["margin"], STATE["psi_hat"], STATE["status"]
     else:
         from mnbv_opt.realize_nlp import realize_nlp
 
@@ -521,17 +512,26 @@ def simulate_run(
                         m = min(m_want, 0.5 * s_min)
                         if not view[2] > 0:  # what RealizationSpec would reject
                             raise InputError("desired view is behind the camera")
-                        # every input is built (and checked) by this loop: skip the re-validation
-                        spec = RealizationSpec._trusted(
-                            cam, r, R, np.ascontiguousarray(Xk), np.asarray(prior.position, float),
-                            np.asarray(view, float), rho_f, gain_f, m,
-                        )
-                        kw = {"dt0": dt_flow} if (use_dt0 and dt_flow is not None) else {}
-                        res = realize_flow(spec, max_travel=travel_limit, **flow_kw, **kw)
-                        if res.success and all(map(math.isfinite, res.position.tolist())):
-                            r_new, R_new = res.position, res.rotation
-                            code = {"converged": ST_CONVERGED, "travel_limit": ST_TRAVEL}.get(res.status, ST_MAXITER)
-                            dt_flow = res.extra.get("dt", dt_flow)
+                        # every input is built (and checked) by this loop: the runner directly
+                        run_f = flow_runner(cam, Xk.shape[0])
+                        with run_f.lock:
+                            s_f, _ = run_f.solve(Xk, prior.position, view, r, R, rho_f, gain_f, m, travel_limit,
+                                                 consts_f, DT0 if dt_flow is None else dt_flow)
+                        if s_f is None:  # the start is not clearly inside the margin: the checked call
+                            spec = RealizationSpec._trusted(
+                                cam, r, R, np.ascontiguousarray(Xk), np.asarray(prior.position, float),
+                                np.asarray(view, float), rho_f, gain_f, m,
+                            )
+                            res = realize_flow(spec, max_travel=travel_limit, dt0=dt_flow, **FLOW_KW)
+                            s_f = np.concatenate([res.position, res.rotation.ravel(order="F"), [res.extra["dt"]]])
+                            ok, status = res.success, res.status
+                        else:
+                            ok = s_f[_F_MARGIN] > m and math.isfinite(s_f[_F_PSI_HAT])
+                            status = FLOW_STATUS[int(s_f[_F_STATUS])]
+                        if ok and all(map(math.isfinite, s_f[:12].tolist())):
+                            r_new, R_new = s_f[:3], s_f[3:12].reshape(3, 3, order="F")
+                            code = {"converged": ST_CONVERGED, "travel_limit": ST_TRAVEL}.get(status, ST_MAXITER)
+                            dt_flow = float(s_f[12])
                         else:
                             code = ST_FAILED
                     else:

@@ -490,6 +490,44 @@ def sx_psi_gradient(r, R, p_o, x_o):
     return ca.dot(e, e), 2 * e, ca.cross(p_o, u)
 
 
+def sx_psi_field_jacobian(r, R, p_o, x_o, K):
+    """The 6x6 Jacobian of ψ's part ``G_ψ = (K ∇_r ψ, w_ψ)`` of the flow field (20) (``ż = -G``) with
+    respect to ``(δr, θ)`` at the pose ``(r + δr, R Exp(θ))``, at 0. From (21),
+    ``J = [[2K I, -2K R [p_o]×], [[p_o]× Rᵀ, [p_o]× [u]×]]`` with ``u = Rᵀ (r - x̂_o)`` (the tests
+    check it against finite differences of (21)). ψ's part is what makes the flow stiff (its fast
+    modes have rates ~2|p_o|² while the barrier's drift is slower by 10³); see
+    :func:`sx_w_step`."""
+    P = sx_skew(p_o)
+    u = ca.mtimes(R.T, r - x_o)
+    return ca.vertcat(
+        ca.horzcat(2 * K * ca.SX.eye(3), -2 * K * ca.mtimes(R, P)),
+        ca.horzcat(ca.mtimes(P, R.T), ca.mtimes(P, sx_skew(u))),
+    )
+
+
+def sx_w_step(r, R, p_o, x_o, K, h, G_r, G_t):
+    """The linearly implicit (W-method) Euler step of the flow ``ż = -G`` with ψ's Jacobian:
+    ``δ`` solving ``(I + h J_ψ) δ = -h G`` (J_ψ of :func:`sx_psi_field_jacobian`, G the whole field
+    of ψ̂, ``G_r = K ∇_r ψ̂``, ``G_t = w``). Returns ``(δr, δθ)``; for small h, ``δ = -h G + O(h²)``
+    (explicit Euler).
+
+    J_ψ's translation block is ``2K I``, so with ``a = 1 + 2Kh`` the 6x6 system reduces to the 3x3
+    Schur complement ``S = I + h [p]×[u]× + (2Kh²/a) [p]×²`` (p = p_o, ``u = Rᵀ (r - x̂_o)``). By
+    ``[p]×[u]× = u pᵀ - (p·u) I`` and ``[p]×² = p pᵀ - |p|² I`` it is ``S = α I + v pᵀ`` with
+    ``v = h u + (2Kh²/a) p``, ``α = 1 - h p·u - (2Kh²/a)|p|²``: a rank-one update of a multiple of
+    the identity, solved by Sherman-Morrison, ``S⁻¹ x = (x - v (p·x)/(α + p·v)) / α``."""
+    u = ca.mtimes(R.T, r - x_o)
+    a = 1 + 2 * K * h
+    c = 2 * K * h * h / a
+    b_r, b_t = -h * G_r, -h * G_t
+    v = h * u + c * p_o
+    alpha = 1 - h * ca.dot(p_o, u) - c * ca.dot(p_o, p_o)
+    rhs = b_t - (h / a) * ca.cross(p_o, ca.mtimes(R.T, b_r))
+    d_t = (rhs - v * (ca.dot(p_o, rhs) / (alpha + ca.dot(p_o, v)))) / alpha
+    d_r = (b_r + 2 * K * h * ca.mtimes(R, ca.cross(p_o, d_t))) / a
+    return d_r, d_t
+
+
 @lru_cache(maxsize=64)
 def barrier_kernel(cam: StereoCamera) -> ca.Function:
     """Per-target Function ``(r, R, x) -> (B, A (3), C (3), m)``: :func:`sx_barrier_terms` of one

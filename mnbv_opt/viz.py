@@ -137,8 +137,9 @@ def rho_sweep(result, rhos=(1e-2, 1e-3, 1e-4, 1e-5), max_iter: int = 1_000_000,
     """The barrier flow on one solved instance for each ρ, against the NLP's solution.
 
     ``result`` is a :class:`~mnbv_opt.problem.SolveResult` with an ``"nlp"`` result (ρ does not enter
-    the NLP). For each ρ the flow runs twice on the same view: with its default stop (the ψ-stall
+    the NLP). For each ρ the flow runs twice on the same view: with its default stop (the balance
     rule, as :func:`~mnbv_opt.problem.solve` runs it) and to the stationarity of ψ̂ (``stall_steps=0``,
+    ``balance_tol=0``,
     stop on the ``psi_tol``/``grad_tol`` tests or ``max_iter``). Returns a dict of arrays over ρ:
     ``rho``; for ``mode`` in ``("default", "stationary")`` the keys ``<mode>_dpsi`` (ψ_barrier − ψ_nlp,
     m²), ``<mode>_distance`` (‖r_barrier − r_nlp‖, m), ``<mode>_angle`` (deg), ``<mode>_iterations``,
@@ -156,7 +157,7 @@ def rho_sweep(result, rhos=(1e-2, 1e-3, 1e-4, 1e-5), max_iter: int = 1_000_000,
     spec0 = result.spec
     rhos = np.asarray(rhos, float)
     out = {"rho": rhos, "nlp_psi": float(nlp.psi), "problem": result.problem}
-    modes = {"default": {}, "stationary": {"stall_steps": 0, "max_iter": int(max_iter)}}
+    modes = {"default": {}, "stationary": {"stall_steps": 0, "balance_tol": 0.0, "max_iter": int(max_iter)}}
     last = None
     for mode, kw in modes.items():
         cols = {k: [] for k in ("dpsi", "distance", "angle", "iterations", "seconds", "margin", "status")}
@@ -426,7 +427,7 @@ def fig_rho_sweep(sweeps, path=None):
     field-of-view slack and its iterations, against ρ. Thin lines: instances (grey: the basin check
     of :func:`rho_sweep` failed); thick: medians over instances (absolute values on the log axes;
     open triangles mark negative differences: the barrier found a lower ψ than the local NLP);
-    solid: the flow run to the stationarity of ψ̂, dashed: its default (ψ-stall) stop."""
+    solid: the flow run to the stationarity of ψ̂, dashed: its default (balance) stop."""
     fig = _figure((11.0, 7.6))
     axes = fig.subplots(2, 2).ravel()
     panels = (("dpsi", "ψ_barrier − ψ_nlp (m²)"), ("distance", "‖r_barrier − r_nlp‖ (m)"),
@@ -450,7 +451,7 @@ def fig_rho_sweep(sweeps, path=None):
                     ax.plot(np.asarray(s["rho"])[neg], v[neg], "v", color=c, ms=5, mfc="none")
             med = np.median(np.array(vals), axis=0)
             ax.plot(rho, np.maximum(np.abs(med), LOG_FLOOR), ls, color=col, lw=2.4, marker="o", ms=4,
-                    label=f"median, {'to stationarity of ψ̂' if mode == 'stationary' else 'default stop (ψ stall)'}")
+                    label=f"median, {'to stationarity of ψ̂' if mode == 'stationary' else 'default stop (balance)'}")
         if key == "margin":
             ax.plot(rho, np.sqrt(rho / rho[0]) * np.median([s["stationary_margin"][0] for s in sweeps]), ":",
                     color="k", lw=1.0, label="∝ √ρ (guide)")

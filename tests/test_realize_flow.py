@@ -17,6 +17,8 @@ from mnbv_opt.realize_flow import (
 from mnbv_opt.symbolic import BARRIER_INLINE_MAX_N, exp_so3
 
 CAM = paper_camera()
+#: no early stop: the flow runs to max_iter, max_travel, psi_tol or grad_tol
+NOSTOP = {"stall_steps": 0, "balance_tol": 0.0}
 HALF = np.tan(np.radians(35.0))  # tan of half the field of view
 
 
@@ -161,7 +163,7 @@ def test_barrier_value_matches_numpy_and_is_blind_behind_the_camera():
 # ------------------------------------------------------------------------------------ the flow
 def test_rotation_stays_orthonormal_after_thousands_of_steps():
     spec = centroid_spec(11)
-    res = realize_flow(spec, max_iter=6000, psi_tol=0.0, grad_tol=0.0, stall_steps=0, record=True)
+    res = realize_flow(spec, max_iter=6000, psi_tol=0.0, grad_tol=0.0, **NOSTOP, record=True)
     assert res.status == "max_iter" and res.iterations == 6000
     assert res.extra["accepted"] > 2000
     Rs = res.extra["trace_rotation"]
@@ -280,7 +282,7 @@ def test_fixed_step_jumps_behind_the_camera_but_the_flow_does_not():
 def test_travel_limit():
     spec = realizable(4)
     for limit in (0.005, 0.0333):
-        res = realize_flow(spec, max_travel=limit, stall_steps=0, record=True)
+        res = realize_flow(spec, max_travel=limit, **NOSTOP, record=True)
         assert res.status == "travel_limit" and res.success
         assert res.extra["path_length"] <= limit + 1e-12
         assert res.extra["path_length"] == pytest.approx(limit, abs=1e-12)
@@ -288,7 +290,7 @@ def test_travel_limit():
         assert np.all(res.extra["trace_path"] <= limit + 1e-12)
         _check_path(spec, res)
     # without the cap the same flow goes further
-    free = realize_flow(spec, max_iter=2000, stall_steps=0)
+    free = realize_flow(spec, max_iter=2000, **NOSTOP)
     assert free.extra["path_length"] > 0.0333
     # zero travel: nothing moves
     res0 = realize_flow(spec, max_travel=0.0)
@@ -297,13 +299,13 @@ def test_travel_limit():
 
 def test_statuses_and_extra():
     spec = centroid_spec(5)
-    res = realize_flow(spec, max_iter=50)
+    res = realize_flow(spec, max_iter=50, **NOSTOP)
     assert res.status == "max_iter" and res.iterations == 50 and res.success
     assert res.extra["accepted"] + res.extra["rejected"] == 50
     for key in ("path_length", "grad_norm", "dt", "accepted", "rejected", "stop"):
         assert key in res.extra
     assert "trace_psi_hat" not in res.extra
-    loose = realize_flow(spec, psi_tol=1e-7)
+    loose = realize_flow(spec, psi_tol=1e-7, **NOSTOP)
     assert loose.status == "converged" and loose.iterations < 20000
     assert "psi_tol" in loose.extra["stop"] or "barrier objective" in loose.extra["stop"]
     big = realize_flow(spec, grad_tol=1e3)
@@ -315,11 +317,11 @@ def test_statuses_and_extra():
 
 def test_view_tol_stops_when_the_view_is_realized():
     spec = realizable(4)
-    full = realize_flow(spec, max_travel=0.0333, stall_steps=0, record=True)
+    full = realize_flow(spec, max_travel=0.0333, **NOSTOP, record=True)
     tp = full.extra["trace_psi"]
     k = int(np.argmax(tp < 1e-6))  # first accepted step with ψ < 1e-6 on the same path
     assert 0 < k < len(tp) - 1
-    res = realize_flow(spec, max_travel=0.0333, view_tol=1e-6, stall_steps=0)
+    res = realize_flow(spec, max_travel=0.0333, view_tol=1e-6, **NOSTOP)
     assert res.status == "converged" and "view" in res.extra["stop"] and res.success
     assert res.psi < 1e-6
     assert res.extra["accepted"] == k  # stopped right there, before the budget was used up
@@ -332,61 +334,117 @@ def test_view_tol_stops_when_the_view_is_realized():
     assert res0.status == "converged" and res0.iterations == 0
 
 
-def _replay_stall(tp, th, steps=50, rtol=1e-3, hat_rtol=1e-5):
-    """The default stall rule replayed on recorded traces of ψ and ψ̂: the first accepted step at
-    which ``steps`` accepted steps in a row lowered neither ψ (by rtol, relative to the last step
-    that did) nor ψ̂ (by hat_rtol, relative, in the step)."""
-    ref, stall = tp[0], 0
-    for j in range(1, len(tp)):
-        if tp[j] < ref * (1 - rtol) or th[j - 1] - th[j] > hat_rtol * abs(th[j - 1]):
-            if tp[j] < ref * (1 - rtol):
-                ref = tp[j]
-            stall = 0
-        else:
-            stall += 1
-        if stall >= steps:
-            return j
-    return None
+def _balance_numpy(spec, r, R):
+    """The balance ratio |⟨∇ψ, ∇ψ̂⟩| / ⟨∇ψ, ∇ψ⟩ (metric K on r, 2 on w) from the numpy gradients."""
+    g_r, g_R = barrier_gradient_analytic(spec, r, R)
+    w = np.array([g_R[2, 1], g_R[0, 2], g_R[1, 0]])
+    d = r - spec.objective
+    g_psi, w_psi = 2 * (R @ spec.view + d), np.cross(spec.view, R.T @ d)
+    K = spec.gain
+    return abs(K * g_psi @ g_r + 2 * w_psi @ w) / (K * g_psi @ g_psi + 2 * w_psi @ w_psi)
 
 
-def test_stall_rule_stops_when_the_view_has_settled():
-    """Default stop on a realizable instance: ψ has settled at the barrier's floor and ψ̂ only
-    creeps. On the same path as the drifting flow (stall off) it stops exactly where the rule,
-    replayed on the recorded traces, first holds, with ψ below 0.1% of its start and within a
-    factor 2 of the lowest ψ the drifting flow ever reaches, having used less travel."""
+def test_balance_rule_stops_when_the_view_has_settled():
+    """Default stop on a realizable instance: once the flow changes ψ at < 1 % of the rate ψ alone
+    would (the barrier holds ψ at its floor), it stops. On the same path as the drifting flow (no
+    early stop) it stops at the first accepted pose where the ratio, recomputed in numpy from the
+    recorded poses, is below 1e-2, with ψ below 0.1 % of its start and within 10 % of the lowest
+    ψ the drifting flow reaches within the same travel, having used less travel."""
     spec = realizable(4)
-    full = realize_flow(spec, max_travel=0.0333, stall_steps=0, record=True)
+    full = realize_flow(spec, max_travel=0.0333, **NOSTOP, record=True)
     res = realize_flow(spec, max_travel=0.0333)
-    assert res.status == "converged" and "stalled" in res.extra["stop"] and res.success
+    assert res.status == "converged" and "balanced" in res.extra["stop"] and res.success
     k = res.extra["accepted"]
     assert np.allclose(res.position, full.extra["trace_position"][k], atol=1e-15, rtol=0)
-    tp, th = full.extra["trace_psi"], full.extra["trace_psi_hat"]
-    assert _replay_stall(tp, th) == k
-    assert res.psi <= 1e-3 * tp[0] and res.psi <= 2 * tp.min()
+    ratios = [_balance_numpy(spec, r, R) for r, R in zip(full.extra["trace_position"], full.extra["trace_rotation"],
+                                                          strict=True)]
+    assert int(np.argmax(np.array(ratios) < 1e-2)) == k and ratios[0] > 0.5
+    tp = full.extra["trace_psi"]
+    assert res.psi <= 1e-3 * tp[0] and res.psi <= 1.1 * tp.min()
     assert res.extra["path_length"] < full.extra["path_length"]
+    with pytest.raises(InputError, match="balance_tol"):
+        realize_flow(spec, balance_tol=-1.0)
+
+
+def test_stall_rule_stops_a_creeping_flow():
+    """With the balance stop off, the stall rule (50 accepted steps in which neither ψ fell by
+    0.1 % nor ψ̂ at a rate above 1e-5 per unit of flow time) ends the drift along ψ's minimizers:
+    ψ has settled at its floor by then."""
+    spec = realizable(4)
+    res = realize_flow(spec, balance_tol=0.0, record=True)
+    assert res.status == "converged" and "stalled" in res.extra["stop"] and res.success
+    tp = res.extra["trace_psi"]
+    assert tp[-1] <= 1e-3 * tp[0] and np.all(tp[-50:] >= tp[-51] * (1 - 1e-3))
     with pytest.raises(InputError, match="stall_steps"):
         realize_flow(spec, stall_steps=-1)
 
 
-def test_stall_rule_waits_for_the_barrier_on_binding_instances():
-    """On a field-of-view-binding instance ψ rises from the first step (the barrier pulls the
-    targets inward) while ψ̂ falls fast: the stall rule must not stop there, but once ψ̂ has settled
-    to within 1e-3 (relative) of the value the flow reaches without it."""
+def test_default_stops_wait_for_the_barrier_on_binding_instances():
+    """On a field-of-view-binding instance (the view cannot be realized: ψ's floor is metres²) the
+    default stop comes once ψ has settled near the floor the flow reaches without early stops, and
+    only the slow drift that lowers ψ̂ by another ~1 % is cut (the flow without stops needs 20x
+    the steps for it)."""
     spec = binding(2)
-    free = realize_flow(spec, stall_steps=0, record=True)
-    assert free.status == "converged"
+    free = realize_flow(spec, **NOSTOP, record=True)
+    assert free.status == "converged" and free.psi > 0.1
     th = free.extra["trace_psi_hat"]
     res = realize_flow(spec)
-    assert res.extra["accepted"] > 100
-    assert res.psi_hat - free.psi_hat <= 1e-3 * free.psi_hat
-    assert res.psi_hat >= free.psi_hat - 1e-15
-    assert th[0] - res.psi_hat >= 0.99 * (th[0] - free.psi_hat)
+    assert "balanced" in res.extra["stop"] and res.iterations < free.iterations / 10
+    assert free.psi_hat - 1e-15 <= res.psi_hat <= (1 + 2e-2) * free.psi_hat
+    assert res.psi <= 1.03 * free.psi
+    assert th[0] - res.psi_hat >= 0.98 * (th[0] - free.psi_hat)
+
+
+@pytest.mark.parametrize("seed", [4, 5])
+def test_travel_limited_flow_lands_where_radau_puts_the_continuous_flow(seed):
+    """The linearly implicit integration with error control follows the flow (20) itself: the pose
+    where the camera's path reaches the travel limit agrees with scipy's Radau (rtol 1e-10) on the
+    same ODE (analytic gradients, R integrated as 9 entries, path length as a 13th state with a
+    terminal event), and the gap shrinks with step_tol (first order: ~sqrt(step_tol))."""
+    from scipy.integrate import solve_ivp
+
+    spec = realizable(seed)
+    L, K = 0.0333, spec.gain
+
+    def rhs(t, y):
+        R = y[3:12].reshape(3, 3)
+        g_r, g_R = barrier_gradient_analytic(spec, y[:3], R)
+        return np.concatenate([-K * g_r, (-R @ g_R).ravel(), [K * np.linalg.norm(g_r)]])
+
+    def reach(t, y):
+        return y[12] - L
+
+    reach.terminal = True
+    y0 = np.concatenate([spec.position, spec.rotation.ravel(), [0.0]])
+    sol = solve_ivp(rhs, (0, 1e6), y0, method="Radau", rtol=1e-10, atol=1e-12, events=reach)
+    assert sol.status == 1
+    r_ref, R_ref = sol.y_events[0][0][:3], sol.y_events[0][0][3:12].reshape(3, 3)
+    gaps = []
+    for tol in (1e-4, 1e-6):
+        res = realize_flow(spec, max_travel=L, step_tol=tol, **NOSTOP)
+        assert res.status == "travel_limit"
+        angle = np.arccos(np.clip((np.trace(res.rotation.T @ R_ref) - 1) / 2, -1, 1))
+        gaps.append((np.linalg.norm(res.position - r_ref), angle))
+    assert gaps[0][0] < 3e-4 and gaps[0][1] < 3e-3
+    assert gaps[1][0] < 3e-5 and gaps[1][1] < 3e-4
+    assert gaps[1][0] < 0.3 * gaps[0][0]
+
+
+def test_step_tol_trades_steps_for_accuracy():
+    spec = realizable(4)
+    coarse = realize_flow(spec, max_travel=0.0333, step_tol=1e-3, **NOSTOP)
+    fine = realize_flow(spec, max_travel=0.0333, step_tol=1e-6, **NOSTOP)
+    assert coarse.iterations < fine.iterations / 5
+    off = realize_flow(spec, max_travel=0.0333, step_tol=0.0, **NOSTOP)  # only ψ̂ and the field of view
+    assert off.success and off.iterations <= coarse.iterations
+    with pytest.raises(InputError, match="step_tol"):
+        realize_flow(spec, step_tol=-1e-4)
 
 
 def test_warm_dt_and_chunk_size_do_not_change_the_path():
     spec = realizable(6)
-    a = realize_flow(spec, max_iter=700, stall_steps=0)
-    b = realize_flow(spec, max_iter=700, stall_steps=0, chunk=8)
+    a = realize_flow(spec, max_iter=700, **NOSTOP)
+    b = realize_flow(spec, max_iter=700, **NOSTOP, chunk=8)
     assert a.iterations == b.iterations == 700
     assert np.allclose(a.position, b.position, atol=1e-14, rtol=0)
     c = realize_flow(spec, max_iter=700, dt0=a.extra["dt"])
@@ -407,7 +465,7 @@ def test_native_and_virtual_machine_agree():
 def test_many_targets_use_the_mapped_kernel():
     n = 60
     spec = centroid_spec(21, n=n)
-    res = realize_flow(spec, max_iter=300, stall_steps=0, record=True)
+    res = realize_flow(spec, max_iter=300, **NOSTOP, record=True)
     assert res.success and res.iterations == 300
     _check_path(spec, res)
 

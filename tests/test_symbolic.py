@@ -1,7 +1,15 @@
 import casadi as ca
 import numpy as np
 
-from mnbv_opt.symbolic import exp_so3, sx_criterion, sx_exp_so3, sx_fused, sx_rint
+from mnbv_opt.symbolic import (
+    exp_so3,
+    sx_criterion,
+    sx_exp_so3,
+    sx_fused,
+    sx_psi_field_jacobian,
+    sx_rint,
+    sx_w_step,
+)
 
 from conftest import random_spd
 
@@ -48,3 +56,47 @@ def test_sx_rint_is_numpy_rint(rng):
     v = np.concatenate([special, rng.normal(size=20000) * 2000, np.arange(-3000, 3000) + 0.5])
     got = np.array(F.map(v.size)(v.reshape(1, -1))).ravel()
     np.testing.assert_array_equal(got, np.rint(v))
+
+
+def _psi_field_numpy(r, R, p, x, K):
+    d = r - x
+    return np.concatenate([K * 2 * (R @ p + d), np.cross(p, R.T @ d)])
+
+
+def test_psi_field_jacobian_matches_finite_differences(rng):
+    """J_ψ against central differences of ψ's field (21) at (r + δr, R Exp(θ))."""
+    r, R, p, x, K = ca.SX.sym("r", 3), ca.SX.sym("R", 3, 3), ca.SX.sym("p", 3), ca.SX.sym("x", 3), ca.SX.sym("K")
+    J = ca.Function("J", [r, R, p, x, K], [sx_psi_field_jacobian(r, R, p, x, K)])
+    for _ in range(3):
+        Rn = exp_so3(rng.normal(size=3))
+        rn, pn, xn = rng.normal(size=(3, 3)) * 2
+        Kn = 0.1
+        Jn = np.array(J(rn, Rn, pn, xn, Kn))
+        h = 1e-6
+        Jfd = np.zeros((6, 6))
+        for j in range(6):
+            e = np.zeros(6)
+            e[j] = h
+            plus = _psi_field_numpy(rn + e[:3], Rn @ exp_so3(e[3:]), pn, xn, Kn)
+            minus = _psi_field_numpy(rn - e[:3], Rn @ exp_so3(-e[3:]), pn, xn, Kn)
+            Jfd[:, j] = (plus - minus) / (2 * h)
+        np.testing.assert_allclose(Jn, Jfd, rtol=1e-7, atol=1e-8 * np.abs(Jn).max())
+
+
+def test_w_step_solves_the_linearly_implicit_system(rng):
+    """Sherman-Morrison's δ against a dense solve of (I + h J_ψ) δ = -h G, small to huge h."""
+    r, R, p, x, K, h = (ca.SX.sym(nm, *sh) for nm, sh in
+                        (("r", (3,)), ("R", (3, 3)), ("p", (3,)), ("x", (3,)), ("K", (1,)), ("h", (1,))))
+    Gr, Gt = ca.SX.sym("Gr", 3), ca.SX.sym("Gt", 3)
+    J = ca.Function("J", [r, R, p, x, K], [sx_psi_field_jacobian(r, R, p, x, K)])
+    W = ca.Function("W", [r, R, p, x, K, h, Gr, Gt], [ca.vertcat(*sx_w_step(r, R, p, x, K, h, Gr, Gt))])
+    for hn in (1e-3, 0.7, 20.0, 1e3):
+        Rn = exp_so3(rng.normal(size=3))
+        rn, pn, xn = rng.normal(size=(3, 3)) * 2
+        G = rng.normal(size=6)
+        want = np.linalg.solve(np.eye(6) + hn * np.array(J(rn, Rn, pn, xn, 0.1)), -hn * G)
+        got = np.array(W(rn, Rn, pn, xn, 0.1, hn, G[:3], G[3:])).ravel()
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12 * np.abs(want).max())
+    # small h: the explicit Euler step
+    got = np.array(W(rn, Rn, pn, xn, 0.1, 1e-9, G[:3], G[3:])).ravel()
+    np.testing.assert_allclose(got, -1e-9 * G, rtol=1e-6)
