@@ -286,14 +286,15 @@ def _build_step(cam: StereoCamera, n: int) -> tuple[ca.Function, ca.Function]:
     propose, decide = _build_pieces()
     sym = ca.SX.sym if core.is_a("SXFunction") else ca.MX.sym
     s = sym("s", NX)
-    par = sym("par", 3 * n + _NPAR)
+    par = sym("par", 4 * n + _NPAR)
     X = ca.reshape(par[: 3 * n], 3, n)
-    q = par[3 * n :]
+    mask = par[3 * n : 4 * n].T
+    q = par[4 * n :]
     p_o, x_o, rho = q[0:3], q[3:6], q[6]
 
     pose = sym("pose", 12)
     dt0 = sym("dt0")
-    f0, psi0, m0, g0, w0 = core(pose[:3], ca.reshape(pose[3:], 3, 3), X, p_o, x_o, rho)
+    f0, psi0, m0, g0, w0 = core(pose[:3], ca.reshape(pose[3:], 3, 3), X, p_o, x_o, rho, mask)
     gn0 = ca.sqrt(ca.dot(g0, g0) + 2 * ca.dot(w0, w0))
     bal0 = _balance(pose[:3], ca.reshape(pose[3:], 3, 3), p_o, x_o, q[7], g0, w0)
     z = ca.DM.zeros(1)
@@ -303,7 +304,7 @@ def _build_step(cam: StereoCamera, n: int) -> tuple[ca.Function, ca.Function]:
     )
 
     r_c, vR_c, dt_eff, capped, attempt = propose(s, q)
-    f_c, psi_c, m_c, g_c, w_c = core(r_c, ca.reshape(vR_c, 3, 3), X, p_o, x_o, rho)
+    f_c, psi_c, m_c, g_c, w_c = core(r_c, ca.reshape(vR_c, 3, 3), X, p_o, x_o, rho, mask)
     s_new = decide(s, q, dt_eff, capped, attempt, r_c, vR_c, f_c, psi_c, m_c, g_c, w_c)
     if sym is ca.SX.sym:  # merge what the pieces compute twice (ψ's gradient, the W-solve's matrix)
         s_new = ca.cse(s_new)
@@ -367,7 +368,7 @@ class _Runner:
         self.native = not (self.chunk_f.is_a("SXFunction") or self.chunk_f.is_a("MXFunction"))
         self.pose = np.zeros(12)
         self.dt0 = np.zeros(1)
-        self.par = np.zeros(3 * n + _NPAR)
+        self.par = np.zeros(4 * n + _NPAR)
         self.s = np.zeros(NX)
         self.S = np.zeros(NX * N)
         self._ib, self._itrig = self.init_f.buffer()
@@ -382,22 +383,35 @@ class _Runner:
         self.S2 = self.S.reshape(N, NX)  # row k: the state after step k+1 of a chunk
         self.targets_view = self.par[: 3 * n].reshape(n, 3)  # row i: target i (= vec of X, 3 x n)
         self.rotation_view = self.pose[3:].reshape(3, 3).T  # R, stored column-major
-        self.scalars = self.par[3 * n :]  # p_o, x_o and the scalars of _PAR
+        self.mask = self.par[3 * n : 4 * n]  # 1: the target counts, 0: ignored (see solve)
+        self.mask[:] = 1.0
+        self._all_on = True
+        self.scalars = self.par[4 * n :]  # p_o, x_o and the scalars of _PAR
         self._consts = None  # the scalars after max_travel, as last written
         self.build_seconds = time.perf_counter() - t0
         self.calls = 0
         self.lock = threading.Lock()
 
     def solve(self, targets, view, objective, position, rotation, rho, gain, margin, travel, consts, dt0,
-              record=False, checked=False):
+              record=False, checked=False, mask=None):
         """Run the flow from ``(position, rotation)`` to its stop; the caller holds :attr:`lock`.
 
         ``consts``: the scalars of :data:`_PAR` after ``max_travel`` (grad_tol ... step_tol), a tuple
         (rewritten only when it changes). Returns ``(s, traces)``: the final state (a copy) and, with
         ``record``, the list of the accepted states' rows; ``(None, None)`` when the start's smallest
-        signed slack is not clearly above the margin and not ``checked`` (the caller checks the start)."""
+        signed slack is not clearly above the margin and not ``checked`` (the caller checks the start).
+        ``mask`` (n bools; None: all): only these targets enter the barrier and the field-of-view test,
+        with ρ/n of (19) taken over them, so one compiled graph serves every subset of n targets."""
         self.calls += 1
         np.copyto(self.targets_view, targets)
+        if mask is None:
+            if not self._all_on:
+                self.mask[:] = 1.0
+                self._all_on = True
+        else:
+            self.mask[:] = mask
+            self._all_on = False
+            rho = rho * self.n / float(self.mask.sum())  # the graph's ρ/n over the n slots
         q = self.scalars
         q[0:3] = view
         q[3:6] = objective

@@ -512,11 +512,13 @@ def simulate_run(
                         m = min(m_want, 0.5 * s_min)
                         if not view[2] > 0:  # what RealizationSpec would reject
                             raise InputError("desired view is behind the camera")
-                        # every input is built (and checked) by this loop: the runner directly
-                        run_f = flow_runner(cam, Xk.shape[0])
+                        # every input is built (and checked) by this loop: the runner directly, on
+                        # all n targets with the lost ones masked out (one compiled graph per n)
+                        run_f = flow_runner(cam, n)
                         with run_f.lock:
-                            s_f, _ = run_f.solve(Xk, prior.position, view, r, R, rho_f, gain_f, m, travel_limit,
-                                                 consts_f, DT0 if dt_flow is None else dt_flow)
+                            s_f, _ = run_f.solve(Xp, prior.position, view, r, R, rho_f, gain_f, m, travel_limit,
+                                                 consts_f, DT0 if dt_flow is None else dt_flow,
+                                                 mask=None if every else keep)
                         if s_f is None:  # the start is not clearly inside the margin: the checked call
                             spec = RealizationSpec._trusted(
                                 cam, r, R, np.ascontiguousarray(Xk), np.asarray(prior.position, float),

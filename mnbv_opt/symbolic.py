@@ -451,7 +451,7 @@ def sx_rotation_gradient(R, G):
     return (M - M.T) / 2
 
 
-def sx_barrier_terms(cam: StereoCamera, r, R, X):
+def sx_barrier_terms(cam: StereoCamera, r, R, X, mask=None):
     """The per-target sums of the barrier (19) and of its gradient by the paper's (22)-(24).
 
     For target i with relative position ``q = Rᵀ (x̂_i - r) = (x, y, z)`` (15) and φ of (17):
@@ -462,6 +462,8 @@ def sx_barrier_terms(cam: StereoCamera, r, R, X):
 
     Returns ``(B, A, C, margin)``: ``B = Σᵢ Σⱼ 1/φᵢⱼ``, ``A = Σᵢ aᵢ``, ``C = Σᵢ aᵢ × qᵢ`` and the
     smallest of the 5n signed slacks of (14). X is 3 x n (SX or MX symbols' SX, built with matrix ops).
+    ``mask`` (1 x n, entries 0 or 1; None: all 1): targets with 0 contribute nothing and do not
+    enter the margin (so one graph per n serves any subset of the targets).
     """
     w, b, f = cam.width, cam.baseline, cam.focal
     Q = sx_relative_batch(r, R, X)
@@ -474,10 +476,16 @@ def sx_barrier_terms(cam: StereoCamera, r, R, X):
     s1, s2, s3 = i1 * i1, i2 * i2, i3 * i3
     ax, ay = 2 * x * s1, 2 * y * s2
     az = -(w / f) * (hx * s1 + hy * s2) - 2 * z * s3
-    B = ca.sum2(i1 + i2 + i3)
+    slacks = ca.vertcat(hx - x, hx + x, hy - y, hy + y, z - b * f / w)
+    Bi = i1 + i2 + i3
+    if mask is not None:  # if_else, not a product: a masked target's terms may be inf or NaN
+        on = mask > 0
+        Bi, ax, ay, az = (ca.if_else(on, v, 0) for v in (Bi, ax, ay, az))
+        slacks = ca.if_else(ca.repmat(on, 5, 1), slacks, ca.inf)
+    B = ca.sum2(Bi)
     A = ca.vertcat(ca.sum2(ax), ca.sum2(ay), ca.sum2(az))
     C = ca.vertcat(ca.sum2(ay * z - az * y), ca.sum2(az * x - ax * z), ca.sum2(ax * y - ay * x))
-    margin = ca.mmin(ca.vertcat(hx - x, hx + x, hy - y, hy + y, z - b * f / w))
+    margin = ca.mmin(slacks)
     return B, A, C, margin
 
 
@@ -530,14 +538,16 @@ def sx_w_step(r, R, p_o, x_o, K, h, G_r, G_t):
 
 @lru_cache(maxsize=64)
 def barrier_kernel(cam: StereoCamera) -> ca.Function:
-    """Per-target Function ``(r, R, x) -> (B, A (3), C (3), m)``: :func:`sx_barrier_terms` of one
-    target. ``kernel.map(n, ...)`` with the sums reduced gives them for n targets with a graph
+    """Per-target Function ``(r, R, x, mask) -> (B, A (3), C (3), m)``: :func:`sx_barrier_terms` of
+    one target. ``kernel.map(n, ...)`` with the sums reduced gives them for n targets with a graph
     whose size does not grow with n (used by :func:`barrier_graphs` for large n)."""
     r = ca.SX.sym("r", 3)
     R = ca.SX.sym("R", 3, 3)
     x = ca.SX.sym("x", 3)
+    mask = ca.SX.sym("mask")
     return ca.Function(
-        "barrier_kernel", [r, R, x], list(sx_barrier_terms(cam, r, R, x)), ["r", "R", "x"], ["B", "A", "C", "m"]
+        "barrier_kernel", [r, R, x, mask], list(sx_barrier_terms(cam, r, R, x, mask)), ["r", "R", "x", "mask"],
+        ["B", "A", "C", "m"],
     )
 
 
@@ -566,7 +576,8 @@ class BarrierGraphs:
     ``gradient -> (psi_hat, g_r (3), g_R (3x3 skew))``: the gradients of (19) by automatic
     differentiation of the SX graph of (19), g_R the skew part of ``Rᵀ ∂ψ̂/∂R``, i.e. in the sense
     ``d/dε ψ̂(r, R Exp(εΩ)) = tr(g_Rᵀ Ω)`` of (21)-(25).
-    ``core -> (psi_hat, psi, margin, g_r, w)`` with ``g_R = skew(w)``: everything one step of the
+    ``core``, with a 7th input ``mask`` (1 x n: 1 for the targets that count, 0 for those to ignore,
+    :func:`sx_barrier_terms`), ``-> (psi_hat, psi, margin, g_r, w)`` with ``g_R = skew(w)``: everything one step of the
     barrier flow needs at a pose, with the gradients in the paper's closed forms (21)-(25)
     (:func:`sx_barrier_terms`; cheaper than the AD graph). For ``n <= BARRIER_INLINE_MAX_N`` it is
     one SX graph; above, an MX graph that maps :func:`barrier_kernel` over the targets (constant
@@ -602,8 +613,10 @@ def barrier_graphs(cam: StereoCamera, n: int) -> BarrierGraphs:
     value = ca.Function(f"barrier_value_{n}", args, [psi, psi_hat, margin], names, ["psi", "psi_hat", "margin"])
     gradient = ca.Function(f"barrier_gradient_{n}", args, [psi_hat, g_r, g_R], names, ["psi_hat", "g_r", "g_R"])
     out_names = ["psi_hat", "psi", "margin", "g_r", "w"]
+    mask = ca.SX.sym("mask", 1, n)
+    args, names = [*args, mask], [*names, "mask"]
     if n <= BARRIER_INLINE_MAX_N:
-        outs = _core_outputs(r, R, p_o, x_o, rho, n, *sx_barrier_terms(cam, r, R, X))
+        outs = _core_outputs(r, R, p_o, x_o, rho, n, *sx_barrier_terms(cam, r, R, X, mask))
         core = ca.Function(f"barrier_core_{n}", args, list(outs), names, out_names)
     else:
         # small SX pieces around one mapped kernel call: the graph size does not depend on n
@@ -614,8 +627,8 @@ def barrier_graphs(cam: StereoCamera, n: int) -> BarrierGraphs:
             list(_core_outputs(r, R, p_o, x_o, rho, n, B, A, C, ca.mmin(m))),
         )
         mx = [ca.MX.sym(nm, a.sparsity()) for nm, a in zip(names, args, strict=True)]
-        rm, Rm, Xm, pm, xm, rhom = mx
+        rm, Rm, Xm, pm, xm, rhom, maskm = mx
         core = ca.Function(
-            f"barrier_core_{n}", mx, assemble(rm, Rm, pm, xm, rhom, *kmap(rm, Rm, Xm)), names, out_names
+            f"barrier_core_{n}", mx, assemble(rm, Rm, pm, xm, rhom, *kmap(rm, Rm, Xm, maskm)), names, out_names
         )
     return BarrierGraphs(camera=cam, n=n, value=value, gradient=gradient, core=core)

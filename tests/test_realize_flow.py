@@ -97,7 +97,7 @@ def test_analytic_gradient_matches_ad(n):
         # the flow's own core (inlined SX for small n, mapped kernel above) gives the same numbers
         from mnbv_opt.symbolic import barrier_graphs
 
-        out = barrier_graphs(CAM, n).core(r, R, spec.targets.T, spec.view, spec.objective, spec.rho)
+        out = barrier_graphs(CAM, n).core(r, R, spec.targets.T, spec.view, spec.objective, spec.rho, np.ones((1, n)))
         psi, psi_hat, margin = evaluate(spec, r, R)
         assert float(out[0]) == pytest.approx(psi_hat, rel=1e-13)
         assert float(out[1]) == pytest.approx(psi, rel=1e-13)
@@ -105,6 +105,38 @@ def test_analytic_gradient_matches_ad(n):
         assert np.abs(np.array(out[3]).ravel() - ga_r).max() < 1e-11 * scale
         w = np.array(out[4]).ravel()
         assert np.abs(np.array([ga_R[2, 1], ga_R[0, 2], ga_R[1, 0]]) - w).max() < 1e-11 * scale
+
+
+@pytest.mark.parametrize("n", [4, BARRIER_INLINE_MAX_N + 6])
+def test_masked_targets_do_not_count(n):
+    """A target masked out of the core (here one behind the camera, where its terms are not finite)
+    changes nothing: the core equals the core of the other targets with ρ scaled so that ρ/n is
+    over the counted ones, and the flow on all slots with that mask is the flow on the others."""
+    from mnbv_opt.symbolic import barrier_graphs
+
+    spec = centroid_spec(8, n=n)
+    X = spec.targets.copy()
+    X[1] = spec.position - 2.0 * spec.rotation[:, 2]  # behind the camera
+    mask = np.ones((1, n))
+    mask[0, 1] = 0
+    keep = mask[0] > 0
+    r, R = spec.position, spec.rotation
+    full = barrier_graphs(CAM, n).core(r, R, X.T, spec.view, spec.objective, spec.rho * n / (n - 1), mask)
+    sub = barrier_graphs(CAM, n - 1).core(r, R, X[keep].T, spec.view, spec.objective, spec.rho, np.ones((1, n - 1)))
+    for a, b in zip(full, sub, strict=True):
+        np.testing.assert_allclose(np.array(a), np.array(b), rtol=1e-12, atol=1e-15)
+    sub_spec = RealizationSpec(CAM, r, R, X[keep], spec.objective, spec.view, rho=spec.rho)
+    want = realize_flow(sub_spec, max_travel=0.02, **NOSTOP)
+    run = flow_runner(CAM, n)
+    from mnbv_opt.realize_flow import DT0, flow_consts
+
+    with run.lock:
+        s, _ = run.solve(X, spec.view, spec.objective, r, R, spec.rho, spec.gain, sub_spec.margin, 0.02,
+                         flow_consts(**NOSTOP), DT0, mask=keep)
+        run.solve(X[[0] * n], spec.view, spec.objective, r, R, spec.rho, spec.gain, sub_spec.margin, 0.02,
+                  flow_consts(**NOSTOP), DT0)  # and back to all targets: the mask is reset
+        assert run.mask.min() == 1.0
+    np.testing.assert_allclose(s[:3], want.position, rtol=0, atol=1e-12)
 
 
 def test_batched_barrier_equals_the_loop_builder():
