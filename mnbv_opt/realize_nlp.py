@@ -58,6 +58,7 @@ converges in ~20 iterations; its ψ is then the reference the NLP's ψ is compar
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from dataclasses import dataclass, field
@@ -103,6 +104,7 @@ _IPOPT_BASE = {
     "linear_solver": "mumps",
     "bound_relax_factor": 0.0,
     "mu_strategy": "adaptive",
+    "mu_oracle": "loqo",  # the adaptive μ by LOQO's rule: fewer linear solves per iteration than the quality function
     "max_iter": 500,
 }
 _IPOPT_WARM = {
@@ -135,6 +137,7 @@ class RealizationNLP:
     build_seconds: float
     solvers: dict = field(default_factory=dict)
     solver_seconds: dict = field(default_factory=dict)
+    buffers: dict = field(default_factory=dict)
 
     N_ORTH = 6  # the first six entries of g: RᵀR = I
     I_DET = 6  # g[6]: det R >= 0
@@ -164,6 +167,41 @@ class RealizationNLP:
             self.solvers[key] = S
             self.solver_seconds[key] = time.perf_counter() - t0
         return S
+
+    def buffered(self, opts_key: tuple, warm: bool) -> _BufferedSolver:
+        """The solver of :meth:`solver` behind zero-copy buffers (cached per option set)."""
+        key = (opts_key, warm)
+        B = self.buffers.get(key)
+        if B is None:
+            B = self.buffers[key] = _BufferedSolver(self.solver(opts_key, warm))
+        return B
+
+
+class _BufferedSolver:
+    """An nlpsol Function called through ``Function.buffer()`` (about 0.3 ms less per call than the
+    dict call here): ``ins[name]`` / ``outs[name]`` are numpy arrays owned by this object (the
+    inputs start at the solver's defaults, e.g. ±inf variable bounds); ``stats()`` those of the
+    last call. Not re-entrant (callers hold the NLP cache's lock or one thread per process)."""
+
+    def __init__(self, S: ca.Function):
+        self.S = S
+        self._buf, self._trig = S.buffer()
+        self.ins = {}
+        for i, name in enumerate(S.name_in()):
+            a = np.full(S.nnz_in(i), float(S.default_in(i)))
+            self._buf.set_arg(i, memoryview(a))
+            self.ins[name] = a
+        self.outs = {}
+        for i, name in enumerate(S.name_out()):
+            a = np.zeros(S.nnz_out(i))
+            self._buf.set_res(i, memoryview(a))
+            self.outs[name] = a
+
+    def __call__(self) -> None:
+        self._trig()
+
+    def stats(self) -> dict:
+        return self._buf.stats()
 
 
 _CACHE: dict = {}
@@ -226,10 +264,22 @@ def build_nlp(camera: StereoCamera, n: int) -> RealizationNLP:
         return prob
 
 
+_DEFAULT_KEYS: dict = {}
+
+
 def _split_options(ipopt_options: dict | None, tol: float) -> tuple:
     """Split user options into (CasADi-level, Ipopt) and freeze them into a hashable cache key."""
+    if not ipopt_options:  # the usual case: memoized per tolerance
+        key = _DEFAULT_KEYS.get(tol)
+        if key is None:
+            key = _DEFAULT_KEYS[tol] = _split_items((), tol)
+        return key
+    return _split_items(ipopt_options.items(), tol)
+
+
+def _split_items(items, tol: float) -> tuple:
     casadi_opts, ipopt_opts = {}, {"tol": float(tol)}
-    for k, v in (ipopt_options or {}).items():
+    for k, v in items:
         if k.startswith("ipopt."):
             ipopt_opts[k[6:]] = v
         elif k in _CASADI_OPTS:
@@ -261,6 +311,53 @@ def _pose(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return x[:3].copy(), x[3:12].reshape(3, 3, order="F").copy()
 
 
+def _pose_report(spec: RealizationSpec, r, R) -> tuple:
+    """:func:`check_pose` and :func:`~mnbv_opt.realization.evaluate` of a returned pose, from one
+    computation of the relative targets: ``(ok, problems, numbers, ψ, ψ̂, margin, active)`` with
+    ``active`` the number of targets whose smallest slack is within ACTIVE_TOL of the margin."""
+    if not np.isfinite(R).all() or not np.isfinite(r).all():
+        ok, problems, nums = check_pose(spec, r, R)
+        return ok, problems, nums, math.nan, math.nan, math.nan, 0
+    cam = spec.camera
+    w, b, f = cam.width, cam.baseline, cam.focal
+    P = (spec.targets - r) @ R
+    x, y, z = P[:, 0], P[:, 1], P[:, 2]
+    hx = (w * z - b * f) / (2 * f)
+    hy = w * z / (2 * f)
+    per_target = np.minimum(np.minimum(hx - np.abs(x), hy - np.abs(y)), z - b * f / w)
+    margin = float(per_target.min())
+    e = R @ spec.view - spec.objective + r
+    psi = float(e @ e)
+    if margin <= 0:
+        psi_hat = math.inf
+    else:
+        phi = np.stack([hx**2 - x**2, hy**2 - y**2, z**2 - (b * f / w) ** 2], axis=1)  # as evaluate()
+        psi_hat = psi + spec.rho / spec.n * float(np.sum(1.0 / phi))
+    ortho = float(np.abs(R.T @ R - _EYE).max())
+    (a, b_, c), (d, e_, f_), (g, h, i) = R.tolist()
+    det = a * (e_ * i - f_ * h) - b_ * (d * i - f_ * g) + c * (d * h - e_ * g)  # of a 3x3, as a scalar formula
+    problems = _pose_problems(spec, ortho, det, margin)
+    active = int(np.count_nonzero(per_target <= spec.margin + ACTIVE_TOL))
+    return not problems, problems, {"orthogonality_error": ortho, "det": det, "min_slack": margin}, psi, psi_hat, \
+        margin, active
+
+
+_EYE = np.eye(3)
+
+
+def _pose_problems(spec: RealizationSpec, ortho: float, det: float, slack: float) -> list[str]:
+    problems = []
+    if ortho > ORTHO_TOL:
+        problems.append(f"R is not orthogonal (max|RᵀR - I| = {ortho:.2e} > {ORTHO_TOL:g})")
+    if not det > 0:
+        problems.append(f"det R = {det:.6g} is not positive")
+    if slack < spec.margin - MARGIN_TOL:
+        problems.append(
+            f"a target leaves the field of view (smallest signed slack {slack:.3e} m < margin {spec.margin:g} m)"
+        )
+    return problems
+
+
 def check_pose(spec: RealizationSpec, r, R) -> tuple[bool, list[str], dict]:
     """Independent (numpy) check of a returned pose: ``max|RᵀR - I| <= 1e-8``, ``det R > 0`` and every
     signed slack of (14) ``>= spec.margin - 1e-9``. Returns ``(ok, problems, numbers)``."""
@@ -272,14 +369,7 @@ def check_pose(spec: RealizationSpec, r, R) -> tuple[bool, list[str], dict]:
     ortho = float(np.max(np.abs(R.T @ R - np.eye(3))))
     det = float(np.linalg.det(R))
     slack = float(spec.camera.fov_slacks(spec.relative_targets(r, R)).min())
-    if ortho > ORTHO_TOL:
-        problems.append(f"R is not orthogonal (max|RᵀR - I| = {ortho:.2e} > {ORTHO_TOL:g})")
-    if not det > 0:
-        problems.append(f"det R = {det:.6g} is not positive")
-    if slack < spec.margin - MARGIN_TOL:
-        problems.append(
-            f"a target leaves the field of view (smallest signed slack {slack:.3e} m < margin {spec.margin:g} m)"
-        )
+    problems = _pose_problems(spec, ortho, det, slack)
     return not problems, problems, {"orthogonality_error": ortho, "det": det, "min_slack": slack}
 
 
@@ -351,7 +441,8 @@ def realize_nlp(
     if max_travel is not None and not (np.isfinite(max_travel) and max_travel >= 0):
         raise InputError(f"max_travel must be a finite number >= 0 m, got {max_travel}")
     res = _solve_once(spec, warm, motion_weight, ipopt_options, tol, max_travel)
-    psi_start = evaluate(spec, spec.position, spec.rotation)[0]
+    e0 = spec.rotation @ spec.view - spec.objective + spec.position
+    psi_start = float(e0 @ e0)  # ψ (13) at the start
     if res.success and res.psi > psi_start * (1 + 1e-9) + 1e-14:
         opts = dict(ipopt_options or {})
         opts["mu_strategy"] = "monotone"
@@ -378,60 +469,53 @@ def _solve_once(spec, warm, motion_weight, ipopt_options, tol, max_travel=None) 
     prob = build_nlp(spec.camera, spec.n)
     opts_key = _split_options(ipopt_options, tol)
     wa = _warm_arrays(warm, prob)
-    solver = prob.solver(opts_key, warm=wa is not None)
-    P = _parameters(spec, motion_weight)
-    ubg = prob.ubg
+    B = prob.buffered(opts_key, warm=wa is not None)
+    ins = B.ins
+    ins["p"][:] = _parameters(spec, motion_weight)
+    ins["lbg"][:] = prob.lbg
+    ins["ubg"][:] = prob.ubg
     if max_travel is not None:
-        ubg = ubg.copy()
-        ubg[-1] = float(max_travel) ** 2
-    args = {"p": P, "lbg": prob.lbg, "ubg": ubg}
+        ins["ubg"][-1] = float(max_travel) ** 2
     if wa is None:
-        args["x0"] = np.concatenate([spec.position, spec.rotation.reshape(-1, order="F")])
+        ins["x0"][:3] = spec.position
+        ins["x0"][3:] = spec.rotation.reshape(-1, order="F")
+        ins["lam_g0"][:] = 0.0
+        ins["lam_x0"][:] = 0.0
     else:
-        args["x0"], args["lam_g0"], args["lam_x0"] = wa
+        ins["x0"][:], ins["lam_g0"][:], ins["lam_x0"][:] = wa
 
     t0 = time.perf_counter()
     error = None
     try:
-        sol = solver(**args)
+        B()
     except RuntimeError as exc:  # evaluation errors etc.: report, never raise
-        sol, error = None, str(exc).strip().splitlines()[-1] if str(exc).strip() else repr(exc)
+        error = str(exc).strip().splitlines()[-1] if str(exc).strip() else repr(exc)
     seconds = time.perf_counter() - t0
 
-    stats = solver.stats()
+    stats = B.stats()
     status = str(stats.get("return_status", "Exception" if error else "unknown"))
     if error is not None:
         status = f"Exception: {status}" if status not in ("unknown", "Exception") else "Exception"
     iters = int(stats.get("iter_count", 0))
     ipopt_ok = status in IPOPT_OK and error is None
 
-    if sol is not None:
-        xs = np.asarray(sol["x"], float).reshape(-1)
-        warm_out = {
-            "x": xs.copy(),
-            "lam_g": np.asarray(sol["lam_g"], float).reshape(-1),
-            "lam_x": np.asarray(sol["lam_x"], float).reshape(-1),
-        }
-        objective = float(sol["f"])
+    if error is None:
+        out = B.outs
+        xs = out["x"].copy()
+        warm_out = {"x": xs.copy(), "lam_g": out["lam_g"].copy(), "lam_x": out["lam_x"].copy()}
+        objective = float(out["f"][0])
     else:
-        xs = np.asarray(args["x0"], float)
+        xs = ins["x0"].copy()
         warm_out = None
         objective = float("nan")
     r, R = _pose(xs)
-    ok, problems, nums = check_pose(spec, r, R)
+    ok, problems, nums, psi, psi_hat, margin, active = _pose_report(spec, r, R)
     if max_travel is not None:
         moved = float(np.linalg.norm(r - spec.position))
         if moved > float(max_travel) + 1e-9:
             ok = False
             problems = [*problems, f"the camera moved {moved:.6g} m > max_travel {float(max_travel):.6g} m"]
-    if np.all(np.isfinite(xs)):
-        psi, psi_hat, margin = evaluate(spec, r, R)
-        motion = float(np.sum((r - spec.position) ** 2) + np.sum((R - spec.rotation) ** 2))
-        slacks = spec.camera.fov_slacks(spec.relative_targets(r, R)).min(axis=1)
-        active = int(np.sum(slacks <= spec.margin + ACTIVE_TOL))
-    else:
-        psi = psi_hat = margin = motion = float("nan")
-        active = 0
+    motion = float(np.sum((r - spec.position) ** 2) + np.sum((R - spec.rotation) ** 2)) if math.isfinite(psi) else math.nan
     success = ipopt_ok and ok
 
     if success:

@@ -224,8 +224,9 @@ def test_slsqp_jacobians_match_finite_differences():
 
 def test_guard_against_a_local_answer_worse_than_the_start():
     """Random binding instance #22 of seed 0 (as in notebook 02): Ipopt with mu_strategy=adaptive
-    returns, with Solve_Succeeded, a pose metres away whose ψ is 4x the start's; the guard re-solves
-    with mu_strategy=monotone and returns a valid pose with ψ below the start's."""
+    and the quality-function oracle returns, with Solve_Succeeded, a pose metres away whose ψ is 4x
+    the start's; the guard re-solves with mu_strategy=monotone and returns a valid pose with ψ below
+    the start's. The default (LOQO's oracle) finds that pose directly."""
     from mnbv_opt.problem import random_problem, solve
 
     rng = np.random.default_rng(0)
@@ -234,11 +235,15 @@ def test_guard_against_a_local_answer_worse_than_the_start():
     for i in range(23):
         p = random_problem(rng, kind="binding", name=f"binding-{i:03d}")
     res = solve(p, "nlp")
+    spec = res.spec
+    psi_start = evaluate(spec, spec.position, spec.rotation)[0]
+    qf = realize_nlp(spec, ipopt_options={"mu_oracle": "quality-function"})
+    assert qf.extra["retried"] and qf.success
+    assert qf.psi < psi_start
+    assert qf.min_fov_margin >= -1e-9
     nlp = res.results["nlp"]
-    psi_start = evaluate(res.spec, res.spec.position, res.spec.rotation)[0]
-    assert nlp.extra["retried"] and nlp.success
-    assert nlp.psi < psi_start
-    assert nlp.min_fov_margin >= -1e-9
+    assert not nlp.extra["retried"] and nlp.success
+    assert nlp.psi == pytest.approx(qf.psi, rel=1e-6)
 
 
 def test_travel_limit_inside_the_nlp():
