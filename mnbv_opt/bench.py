@@ -232,6 +232,7 @@ def _frame_states(scn, objective: str, frames: int, run: int = 0, peers_at=()):
     """Run the hybrid loop from public pieces (the flow branch of :func:`~mnbv_opt.simulation.simulate_run`)
     and time every stage of every frame. Returns ``(per-stage lists of seconds, saved states)``: the
     states (camera pose, predicted filters, flow Δt) at the frames in ``peers_at``, for the peer."""
+    from mnbv_opt.realize_flow import DT0 as rf_DT0
     from mnbv_opt.realize_flow import realize_flow
 
     X = scn.truth(frames)
@@ -268,8 +269,7 @@ def _frame_states(scn, objective: str, frames: int, run: int = 0, peers_at=()):
             t4 = clock()
             spec = _realization_spec(scn, r, R, Xp, Cp, prior.position, view)
             t5 = clock()
-            kw = {} if dt_flow is None else {"dt0": dt_flow}
-            res = realize_flow(spec, max_travel=L, view_tol=sim.VIEW_TOL, **kw)
+            res = realize_flow(spec, max_travel=L, dt0=None if dt_flow is None else max(dt_flow, rf_DT0), **sim.FLOW_KW)
             t6 = clock()
             if res.success:
                 r, R, dt_flow = res.position, res.rotation, res.extra["dt"]
@@ -299,6 +299,7 @@ def _peer_frame(scn, objective: str, k: int, state, X) -> dict:
     :func:`~mnbv_opt.filter.predict`), :func:`~mnbv_opt.peers.numpy_next_best_view` and
     :func:`~mnbv_opt.peers.numpy_realize_flow` (the same steps as the compiled flow). Per-stage seconds."""
     from mnbv_opt.peers import numpy_next_best_view, numpy_realize_flow
+    from mnbv_opt.realize_flow import DT0 as rf_DT0
 
     r, R, pred, dt_flow = state
     cam, model, L = scn.camera, scn.motion_model, scn.max_travel
@@ -316,7 +317,7 @@ def _peer_frame(scn, objective: str, k: int, state, X) -> dict:
     t4 = clock()
     spec = _realization_spec(scn, r, R, Xp, Cp, prior.position, view)
     t5 = clock()
-    res = numpy_realize_flow(spec, max_travel=L, view_tol=sim.VIEW_TOL, dt0=dt_flow)
+    res = numpy_realize_flow(spec, max_travel=L, dt0=None if dt_flow is None else max(dt_flow, rf_DT0), **sim.FLOW_KW)
     t6 = clock()
     return {"observe": t1 - t0, "filter": t2 - t1, "objective": t3 - t2, "nbv": t4 - t3, "realize_setup": t5 - t4,
             "flow": t6 - t5, "total": t6 - t0, "flow_steps": res.iterations}
@@ -412,7 +413,7 @@ def _linear_fit(ns, ts) -> dict:
 
 
 #: the flow's steps in the normalized frame of :func:`bench_scaling`
-REFERENCE_STEPS = 100
+REFERENCE_STEPS = 30
 
 
 def bench_scaling(quick: bool = False, ns=SCALING_N) -> dict:

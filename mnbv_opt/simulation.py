@@ -89,6 +89,9 @@ VIEW_TOL = 1e-6
 #: flow's drift along ψ's minimizers short (stall, balance) are off: the frame's travel is used to
 #: keep lowering ψ̂ (docs/simulation.md)
 FLOW_KW = {"view_tol": VIEW_TOL, "stall_steps": 0, "balance_tol": 0.0}
+#: the loop calls the flow's compiled runner directly (False: through the checked realize_flow; the
+#: tests compare the two)
+_FAST_FLOW = True
 
 
 # ------------------------------------------------------------------------------------ pieces
@@ -515,16 +518,18 @@ def simulate_run(
                         # every input is built (and checked) by this loop: the runner directly, on
                         # all n targets with the lost ones masked out (one compiled graph per n)
                         run_f = flow_runner(cam, n)
+                        # warm start: the last frame's Δt, but not below the default start (a frame
+                        # that ended on rejected steps leaves a tiny Δt that would freeze the next)
+                        dt0 = DT0 if dt_flow is None else max(dt_flow, DT0)
                         with run_f.lock:
-                            s_f, _ = run_f.solve(Xp, prior.position, view, r, R, rho_f, gain_f, m, travel_limit,
-                                                 consts_f, DT0 if dt_flow is None else dt_flow,
-                                                 mask=None if every else keep)
+                            s_f, _ = (None, None) if not _FAST_FLOW else run_f.solve(Xp, view, prior.position, r, R, rho_f, gain_f, m, travel_limit,
+                                                 consts_f, dt0, mask=None if every else keep)
                         if s_f is None:  # the start is not clearly inside the margin: the checked call
                             spec = RealizationSpec._trusted(
                                 cam, r, R, np.ascontiguousarray(Xk), np.asarray(prior.position, float),
                                 np.asarray(view, float), rho_f, gain_f, m,
                             )
-                            res = realize_flow(spec, max_travel=travel_limit, dt0=dt_flow, **FLOW_KW)
+                            res = realize_flow(spec, max_travel=travel_limit, dt0=dt0, **FLOW_KW)
                             s_f = np.concatenate([res.position, res.rotation.ravel(order="F"), [res.extra["dt"]]])
                             ok, status = res.success, res.status
                         else:

@@ -227,6 +227,21 @@ def test_nlp_realization_short_run(scn):
     assert (rr.status[:-1] <= 3).all()  # every frame realized (possibly clipped), none failed
 
 
+def test_fast_flow_path_equals_the_checked_realization(scn, monkeypatch):
+    """The loop's direct call of the flow's runner gives the same run as realize_flow on a checked
+    RealizationSpec with the same inputs (every target in view: the same compiled graph)."""
+    from mnbv_opt import simulation
+
+    fast = simulate_run(scn, "centroid", 1, frames=FRAMES)
+    monkeypatch.setattr(simulation, "_FAST_FLOW", False)
+    slow = simulate_run(scn, "centroid", 1, frames=FRAMES)
+    assert fast.observed.all()
+    np.testing.assert_array_equal(fast.camera_position, slow.camera_position)
+    np.testing.assert_array_equal(fast.camera_rotation, slow.camera_rotation)
+    np.testing.assert_array_equal(fast.status, slow.status)
+    assert fast.travel[:-1].min() > 0  # the camera moves every frame
+
+
 def test_target_forced_out_of_view_is_handled(scn):
     X = scn.truth(30).copy()
     # target 4 jumps 10 m sideways (a bolt at a few m/s no longer shakes the camera off: it can
