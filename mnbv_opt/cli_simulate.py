@@ -50,7 +50,7 @@ def add_simulate_parsers(sub) -> None:
     sim.add_argument("--objective", choices=("supremum", "centroid", "both"), default="both")
     sim.add_argument("--seed", type=_nonneg_int, default=None, help="master seed (default: the scenario's)")
     sim.add_argument("--realize", choices=("flow", "nlp"), default=None,
-                     help="realization: the barrier flow (default) or the Ipopt NLP clipped to the travel limit")
+                     help="realization: the barrier flow (default) or the Ipopt NLP with the frame's travel as a constraint")
     sim.add_argument("--out", default=None, metavar="DIR", help="output directory (default: results/<scenario name>)")
     _common(sim)
     sim.set_defaults(func=cmd_simulate)

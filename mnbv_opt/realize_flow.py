@@ -261,7 +261,7 @@ def _build_pieces() -> tuple[ca.Function, ca.Function]:
     return propose, decide
 
 
-def _build_step(cam: StereoCamera, n: int) -> tuple[ca.Function, ca.Function]:
+def _build_step(cam: StereoCamera, n: int, masked: bool = False) -> tuple[ca.Function, ca.Function]:
     """The Functions ``init(pose (12), dt0, par) -> state`` and ``step(state, par) -> state``.
 
     ``par`` is ``[vec X (3n); p_o; x_o; rho, K, margin, max_travel, grad_tol, psi_tol, max_iter,
@@ -288,7 +288,9 @@ def _build_step(cam: StereoCamera, n: int) -> tuple[ca.Function, ca.Function]:
     s = sym("s", NX)
     par = sym("par", 4 * n + _NPAR)
     X = ca.reshape(par[: 3 * n], 3, n)
-    mask = par[3 * n : 4 * n].T
+    # masked: the n mask slots of par select the targets; else every target counts (the constant
+    # mask folds away in the SX graph, so the common case pays nothing for it)
+    mask = par[3 * n : 4 * n].T if masked else ca.DM.ones(1, n)
     q = par[4 * n :]
     p_o, x_o, rho = q[0:3], q[3:6], q[6]
 
@@ -355,10 +357,11 @@ class _Runner:
     realization at a time per runner (``lock`` serializes callers from several threads).
     """
 
-    def __init__(self, cam: StereoCamera, n: int, N: int, native: bool):
+    def __init__(self, cam: StereoCamera, n: int, N: int, native: bool, masked: bool = False):
         t0 = time.perf_counter()
         self.n, self.N = n, N
-        init, step = _build_step(cam, n)
+        self.masked = masked
+        init, step = _build_step(cam, n, masked)
         if native:
             self.init_f = compiled(init)
             self.chunk_f = compiled(_build_chunk(step, N, unroll=False))
@@ -400,8 +403,9 @@ class _Runner:
         (rewritten only when it changes). Returns ``(s, traces)``: the final state (a copy) and, with
         ``record``, the list of the accepted states' rows; ``(None, None)`` when the start's smallest
         signed slack is not clearly above the margin and not ``checked`` (the caller checks the start).
-        ``mask`` (n bools; None: all): only these targets enter the barrier and the field-of-view test,
-        with ρ/n of (19) taken over them, so one compiled graph serves every subset of n targets."""
+        ``mask`` (n bools; None: all; only for a ``masked`` runner): only these targets enter the
+        barrier and the field-of-view test, with ρ/n of (19) taken over them, so one compiled graph
+        serves every subset of n targets."""
         self.calls += 1
         np.copyto(self.targets_view, targets)
         if mask is None:
@@ -409,6 +413,8 @@ class _Runner:
                 self.mask[:] = 1.0
                 self._all_on = True
         else:
+            if not self.masked:
+                raise ValueError("this flow runner takes no mask: use flow_runner(..., masked=True)")
             self.mask[:] = mask
             self._all_on = False
             rho = rho * self.n / float(self.mask.sum())  # the graph's ρ/n over the n slots
@@ -441,23 +447,25 @@ def default_chunk(n: int) -> int:
     return max(2, min(CHUNK, 800 // max(int(n), 1)))
 
 
-def flow_runner(cam: StereoCamera, n: int, chunk: int | None = None, native: bool | None = None) -> _Runner:
+def flow_runner(cam: StereoCamera, n: int, chunk: int | None = None, native: bool | None = None,
+                masked: bool = False) -> _Runner:
     """The compiled flow of one camera and target count (built once, cached). ``chunk=None``:
     :func:`default_chunk`; ``native=None``: compile to C when :func:`mnbv_opt.compiled.compile_enabled`
-    (a C compiler, ``MNBV_COMPILE`` not 0)."""
+    (a C compiler, ``MNBV_COMPILE`` not 0); ``masked``: the variant whose :meth:`_Runner.solve` takes
+    a mask of the targets that count (a separate graph: the unmasked one skips the mask's work)."""
     if chunk is None and native is None:
-        last = _LAST[0]
+        last = _LAST[masked]
         if last is not None and last[0] is cam and last[1] == n:  # the usual case: same as last time
             return last[2]
     n = int(n)
     run = _runner(cam, n, default_chunk(n) if chunk is None else int(chunk),
-                  _native_default() if native is None else bool(native))
+                  _native_default() if native is None else bool(native), bool(masked))
     if chunk is None and native is None:
-        _LAST[0] = (cam, n, run)
+        _LAST[masked] = (cam, n, run)
     return run
 
 
-_LAST: list = [None]  # (camera, n, runner) of the last default request
+_LAST: list = [None, None]  # (camera, n, runner) of the last default request, unmasked and masked
 
 
 _NATIVE: dict = {}
@@ -474,8 +482,8 @@ def _native_default() -> bool:
 
 
 @lru_cache(maxsize=64)
-def _runner(cam: StereoCamera, n: int, chunk: int, native: bool) -> _Runner:
-    return _Runner(cam, n, chunk, native)
+def _runner(cam: StereoCamera, n: int, chunk: int, native: bool, masked: bool = False) -> _Runner:
+    return _Runner(cam, n, chunk, native, masked)
 
 
 # ---------------------------------------------------------------------------------- the flow

@@ -20,9 +20,10 @@ One frame k (time ``t_k = k / fps``), camera at ``(r_k, R_k)``:
    ``speed / fps`` (:func:`~mnbv_opt.relative.next_best_view`, A rotated by ``R_k``).
 5. **Realization** of the view with every PREDICTED target kept in view with a safety margin
    ``m = margin_sigmas · max_i sqrt(λ_max(H U_{i,k+1|k} Hᵀ)) + margin_floor`` (see :func:`safety_margin`):
-   the barrier flow with travel limit ``speed / fps`` (default), or the NLP (option) whose pose is
-   then clipped to the travel limit (:func:`clip_motion`). A failed realization keeps the pose and
-   is counted. The pose reached is ``(r_{k+1}, R_{k+1})``; the targets move on.
+   the barrier flow with travel limit ``speed / fps`` until the view is realized or the travel is
+   spent (default, :data:`FLOW_KW`), or the NLP (option) with the travel as a constraint (its pose
+   clipped to the limit only against the solver's tolerance, :func:`clip_motion`). A failed
+   realization keeps the pose and is counted. The pose reached is ``(r_{k+1}, R_{k+1})``; the targets move on.
 
    When the current pose already violates the margin for the new predictions (targets drift
    outward between frames): the flow, which must start inside its margin, gets
@@ -464,10 +465,7 @@ def simulate_run(
             # update (3c)-(3e) of the observed targets (the others keep their prediction) and
             # predict (3a)-(3b), all targets in one compiled call
             upd, pred = bank.step(filt, y, S, vis)
-        est = upd.x[:, :3]
-        out.estimate[k] = est
-        e = est - X[k]
-        out.error[k] = np.sqrt(np.einsum("ij,ij->i", e, e))
+        out.estimate[k] = upd.x[:, :3]  # the errors ‖x̂ - x‖ are computed after the loop
         Pu = upd.P
         out.trace[k] = Pu[:, 0, 0] + Pu[:, 1, 1] + Pu[:, 2, 2]
         if k == F - 1:
@@ -517,7 +515,7 @@ def simulate_run(
                             raise InputError("desired view is behind the camera")
                         # every input is built (and checked) by this loop: the runner directly, on
                         # all n targets with the lost ones masked out (one compiled graph per n)
-                        run_f = flow_runner(cam, n)
+                        run_f = flow_runner(cam, n, masked=not every)
                         # warm start: the last frame's Δt, but not below the default start (a frame
                         # that ended on rejected steps leaves a tiny Δt that would freeze the next)
                         dt0 = DT0 if dt_flow is None else max(dt_flow, DT0)
@@ -564,6 +562,8 @@ def simulate_run(
         r, R = np.asarray(r_new, float).copy(), np.asarray(R_new, float).copy()
         t4 = clock()
         st += (t1 - t0, t2 - t1, t3 - t2, t4 - t3)
+    E = out.estimate - X[:F]
+    out.error[:] = np.sqrt(np.einsum("kij,kij->ki", E, E))
     out.seconds = time.perf_counter() - t_run
     return out
 

@@ -97,8 +97,8 @@ def rotation_angle_deg(R1, R2) -> float:
 
 
 def _seconds(res) -> float:
-    """Solve time without the one-off graph build/compilation (the barrier's ``seconds`` include it)."""
-    return max(0.0, float(res.seconds) - float(res.extra.get("build_seconds", 0.0) if res.method == "barrier" else 0.0))
+    """Solve time without the one-off graph build/compilation (both methods' ``seconds`` exclude it)."""
+    return float(res.seconds)
 
 
 def method_records(problems, kinds=None) -> list[dict]:

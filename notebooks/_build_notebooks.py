@@ -178,11 +178,10 @@ d = result.to_dict()           # the JSON object of `mnbv solve --json`
 spec = result.spec
 rows = []
 for mth in ("barrier", "nlp"):
-    r = result.results[mth]
-    build = r.extra.get("build_seconds", 0.0) if mth == "barrier" else 0.0
+    r = result.results[mth]       # seconds exclude the barrier's one-off graph build (extra["build_seconds"])
     rows.append([mth, d[mth]["status"], f"{d[mth]['psi']:.3e}", f"{1000 * np.sqrt(d[mth]['psi']):.3g}",
                  f"{d[mth]['psi_hat']:.4e}", f"{d[mth]['min_fov_margin']:.3f}", d[mth]["iterations"],
-                 f"{1000 * (d[mth]['seconds'] - build):.2f}",
+                 f"{1000 * d[mth]['seconds']:.2f}",
                  f"{100 * np.linalg.norm(r.position - spec.position):.2f}",
                  f"{viz.rotation_angle_deg(spec.rotation, r.rotation):.3f}"])
 display(Markdown(viz.markdown_table(
@@ -197,14 +196,17 @@ How to read the table:
 
 * **ψ.** The NLP drives ψ to rounding level (its motion term, weight 1e-6, leaves ~1e-16 m²). The
   barrier flow stops at a floor set by ρ: where its gradient in `r` vanishes, the barrier's push
-  balances ψ's pull, so ψ settles near `((ρ/2n)|Σᵢ aᵢ|)²` — a fraction of a millimetre here; the
-  ψ-stall rule then stops it. Both are far below what one pixel means at this range, so for the
-  next observation the two poses are equivalent.
+  balances ψ's pull, so ψ settles near `((ρ/2n)|Σᵢ aᵢ|)²` — √ψ ≈ 0.7 mm here. The default
+  *balance* stop ends the flow there: once the flow changes ψ at less than 1 % of the rate ψ alone
+  would, the view is realized as closely as the barrier allows. Both are far below what one pixel
+  means at this range, so for the next observation the two poses are equivalent.
 * **ψ̂.** Nearly all of ψ̂ is the barrier term (ρ/n)Σ1/φ; it is about the same at both poses.
-* **Effort.** The flow takes hundreds of cheap compiled steps, the NLP a handful of Ipopt
-  iterations that each cost more. The `time` column of `mnbv solve` (printed above) includes, for
-  the barrier, the one-off build of its compiled functions on the first call in a process; the
-  Markdown table leaves it out.
+* **Effort.** The flow takes about fifty cheap compiled steps (linearly implicit Euler steps with
+  local error control, well under a microsecond each), the NLP a handful of Ipopt iterations that
+  each cost more. Neither time includes the one-off build of the barrier's compiled functions on
+  the first call in a process (reported separately in `extra["build_seconds"]`); the barrier's
+  time here is that first call's, and repeated calls on this instance take a few hundredths of a
+  millisecond.
 
 Notebook 02 repeats this comparison over many random instances, including ones where the field of
 view binds and the two methods part ways.
@@ -220,8 +222,9 @@ NB02 = [
 The world-frame realization can be computed two ways:
 
 * the paper's **barrier gradient flow** (19)–(20): descend ψ̂ = ψ + (ρ/n) Σᵢⱼ 1/φᵢⱼ on R³ × SO(3),
-  stop when ψ stalls (the package's default rule: 50 accepted steps without lowering ψ by 0.1 %),
-  with ρ = 1e-2 as in the paper;
+  integrated by linearly implicit Euler steps with local error control, stopped when the barrier
+  balances ψ's pull (the package's default *balance* rule: the flow changes ψ at less than 1 % of
+  the rate ψ alone would), with ρ = 1e-2 as in the paper;
 * an **Ipopt NLP**: minimize ψ with the field of view (14) as hard constraints (plus a 1e-6 motion
   term that picks the nearest of ψ's minimizers). It is a local method.
 
@@ -237,7 +240,7 @@ what happens to the barrier's answer as ρ shrinks.
 """),
     code(r"""
 # Parameters. The test suite runs this notebook with MNBV_NOTEBOOK_QUICK=1 (a few instances).
-# For the full study run it as is (or set MNBV_NOTEBOOK_QUICK=0): about a minute on 2 cores.
+# For the full study run it as is (or set MNBV_NOTEBOOK_QUICK=0): about half a minute on 2 cores.
 import os
 from pathlib import Path
 
@@ -320,26 +323,28 @@ What the distributions show:
   targets exactly on the edge of the view (margin ~1e-10 m, Ipopt's tolerance) and gets as close
   to the view as the constraints allow. With the paper's ρ = 1e-2 the barrier term dominates ψ̂ at
   this scale: descending ψ̂ pushes the targets *inward*, which moves the objective *away* from its
-  desired view. ψ then never decreases, and the default ψ-stall rule stops the flow after its
-  50-step window — look at the column "ψ above its start value": typically the barrier pose
-  realizes the view *worse* than not moving at all. The NLP is not immune either, on rare
-  instances: Ipopt's interior-point iterates do not descend monotonically from a feasible start,
-  and it can return a distant local minimizer with a ψ above the start's (the same column).
+  desired view. ψ rises, and the default balance rule stops the flow once the barrier holds it
+  there, after a few hundred steps — look at the column "ψ above its start value": typically the
+  barrier pose realizes the view *worse* than not moving at all. Nothing guarantees the NLP against
+  that either: Ipopt's interior-point iterates do not descend monotonically from a feasible start,
+  and it can return a distant local minimizer (the same column counts the cases; none here).
 * **Motion.** Neither method in `solve` has a limit on how far the camera moves (the travel budget
   bounds the relative step only). The barrier flow creeps; the NLP goes wherever its local
   minimizer is, and on a binding instance that can be metres away and tens of degrees of turn
   when that lets it put the objective exactly at the view (see the last lines above). The
   simulation (notebook 03) clips the motion to the travel limit.
-* **Effort.** The flow's steps are compiled and cost about a microsecond each, so even hundreds of
-  them are cheaper than the NLP's few Ipopt iterations (milliseconds per solve, most of it Ipopt's
-  overhead). Iteration counts are not comparable between the two methods; time is.
+* **Effort.** The flow's steps are compiled and cost well under a microsecond each, so the ~50
+  steps of an easy instance and even the few hundred of a binding one are cheaper than the NLP's
+  few Ipopt iterations (milliseconds per solve, most of it Ipopt's overhead). Iteration counts are
+  not comparable between the two methods; time is.
 """),
     md(r"""
 ## 2. Convergence of the flow
 
 ψ̂ and ψ after each accepted step, with the NLP's ψ for reference, on one easy and one binding
 instance with the default stop, and on the same binding instance run on to the stationarity of ψ̂
-(`stall_steps=0`).
+(`stall_steps=0, balance_tol=0.0`: neither of the two "realized as closely as the barrier allows"
+stops).
 """),
     code(r"""
 easy = m.solve(problems[0])
@@ -348,7 +353,7 @@ items = [
     (f"{problems[0].name} (default stop)", realize_flow(easy.spec, record=True), easy.results["nlp"].psi),
     (f"{problems[N_EASY].name} (default stop)", realize_flow(bind.spec, record=True), bind.results["nlp"].psi),
     (f"{problems[N_EASY].name} (to stationarity)",
-     realize_flow(bind.spec, record=True, stall_steps=0, max_iter=1_000_000), bind.results["nlp"].psi),
+     realize_flow(bind.spec, record=True, stall_steps=0, balance_tol=0.0, max_iter=1_000_000), bind.results["nlp"].psi),
 ]
 fig = viz.fig_flow_traces(items, OUT / "flow_traces.png")
 display(fig)
@@ -357,14 +362,15 @@ for label, res, nlp_psi in items:
           f"margin {res.min_fov_margin:.4f} m   stop: {res.extra['stop']}")
 """),
     md(r"""
-On the easy instance ψ falls by orders of magnitude while ψ̂ barely moves (ψ̂ is mostly barrier)
-until ψ reaches its floor; there the stall rule stops the flow. On the binding instance ψ *rises*
-from the first steps while ψ̂ falls and the smallest slack grows: the barrier wins. The default
-rule reads "ψ has not decreased for 50 steps" as "the view is realized as closely as the barrier
-allows" and stops early, part of the way from the start to the minimizer of ψ̂. Run on, ψ̂ levels
-off after a few hundred steps, and the `psi_tol` stop comes thousands of steps later, with a
-larger ψ and a larger margin. Either way the barrier's pose keeps centimetres of slack where the
-NLP uses all of it.
+On the easy instance ψ falls by orders of magnitude in a few dozen steps while ψ̂ barely moves
+(ψ̂ is mostly barrier) until ψ reaches its floor; there the balance rule stops the flow. On the
+binding instance ψ *rises* from the first steps while ψ̂ falls and the smallest slack grows: the
+barrier wins. The balance rule stops the flow once ψ changes at under 1 % of the rate ψ alone
+would give — a few hundred steps in, part of the way from the start to the minimizer of ψ̂. Run
+on, ψ and the smallest slack overshoot and fall back a little while ψ̂ levels off over several
+hundred steps, and the `psi_tol` stop comes thousands of steps later at nearly the same ψ and
+margin as the default stop (compare the lines above). Either way the barrier's pose keeps
+centimetres of slack where the NLP uses all of it.
 """),
     md(r"""
 ## 3. Shrinking ρ
@@ -403,15 +409,17 @@ What the sweep shows (medians; single instances scatter around them):
 * **The gap closes slowly.** Run to stationarity, ψ_barrier − ψ_nlp and the barrier's smallest
   slack both shrink roughly like √ρ (the dotted guide): with a 1/φ barrier the optimal distance
   from an active edge grows like √ρ. Going from the paper's ρ = 1e-2 to 1e-5 buys a factor of about
-  30, not 1000, and the pose distance shrinks similarly.
-* **It costs iterations.** The smaller ρ, the stiffer the flow near the edges and the smaller its
-  stable step: the steps to stationarity grow several-fold over the sweep, and single instances
-  can run into the cap of a million steps. In time this is still cheap (compiled steps), but it is
-  an explicit method meeting an ill-conditioned barrier.
-* **The default stop lags.** The ψ-stall rule stops the flow after tens to hundreds of steps, long
-  before stationarity. At ρ = 1e-2 it even stops *closer* to the NLP's answer than the stationary
-  flow (it stops before the barrier has pushed all the way); at small ρ it falls behind: its pose
-  stays centimetres from the NLP's while the stationary one keeps approaching.
+  20–40, not 1000, and the pose distance shrinks by a similar factor.
+* **It costs iterations.** Run to stationarity, the flow needs thousands to tens of thousands of
+  steps, and more the smaller ρ: the steps to stationarity grow several-fold over the sweep, and
+  single instances can run into the cap of a million steps. The linearly implicit step damps only
+  ψ's stiff modes (its Jacobian is ψ's); near an active edge the barrier gets stiffer as ρ
+  shrinks, and the error control keeps the steps small there. In time this is still cheap
+  (compiled steps, milliseconds to tens of milliseconds per solve).
+* **The default stop lags.** The balance rule stops the flow after one to a few hundred steps,
+  long before stationarity. At ρ = 1e-2 it even stops *closer* to the NLP's answer than the
+  stationary flow (it stops before the barrier has pushed all the way); at small ρ it falls
+  behind: its pose stays centimetres from the NLP's while the stationary one keeps approaching.
 * **Basins.** The NLP is local, and so is the flow. Run to stationarity without a travel limit, the
   flow can wander far along ψ's family of minimizers; where the basin check fails (grey lines), it
   ends near a different local minimizer than the cold NLP, and where ψ_barrier < ψ_nlp (open
@@ -460,8 +468,8 @@ nearby, the barrier's trades view accuracy for slack, and neither is the global 
 * Where the field of view does not bind, both methods realize the view far below the pixel
   scale; the flow is cheaper per solve, the NLP exact.
 * Where it binds, the paper's ρ = 1e-2 makes the barrier keep centimetres of slack at the price
-  of the view: ψ typically ends above its starting value, and the default ψ-stall stop ends the
-  flow after a few dozen steps.
+  of the view: ψ typically ends above its starting value, and the default balance stop ends the
+  flow after a few hundred steps.
 * Shrinking ρ closes the gap only like √ρ, at a growing cost in steps.
 * Both methods are local; on binding instances a multi-start search often finds better poses
   than either.
@@ -477,7 +485,8 @@ NB03 = [
 Five targets fly the Olympic rings at 0.5 m/s, the three upper rings counter-clockwise and the two
 lower ones clockwise; a stereo camera starting on a sphere around them localizes them with one
 constant-acceleration Kalman filter per target and moves, frame by frame, to the mNBV (relative
-next best view, then the barrier flow with a travel limit of 1 m/s at 30 fps). Observations are
+next best view, then the barrier flow with a travel limit of 1 m/s at 30 fps; each frame runs the
+flow until the view is realized, ψ < 1e-6 m², or the frame's travel is used up). Observations are
 rounded to whole pixels. Both objectives, supremum (5) and centroid (6), fly from the same random
 starts.
 
@@ -498,7 +507,7 @@ entirely ours: the paper gives no such set).
 # Parameters. The test suite runs this notebook with MNBV_NOTEBOOK_QUICK=1: 2 runs of 4 s each.
 # Full study: run it as is (or set MNBV_NOTEBOOK_QUICK=0): RUNS runs of the scenario's full
 # duration (9.4 s, 283 frames) for each scenario and rho; RUNS = 100 is the paper's count (about
-# half a minute per study on 2 cores; `mnbv reproduce` is the command-line equivalent of section 1).
+# ten seconds per study on 2 cores; `mnbv reproduce` is the command-line equivalent of section 1).
 import os
 from pathlib import Path
 
@@ -573,9 +582,11 @@ What to look for:
 * **Field of view.** The realization keeps every predicted target three predicted standard
   deviations (plus 5 mm) inside the view, and true targets do stay in view.
 * **The error level.** In our runs of this scenario with the paper's ρ the mean error does not stay
-  below 1.5 cm: it falls during the first second, while the camera observes from its start, then
-  grows to several centimetres (Figs. 5 and 6). The run-averaged error and trace curves then do not
-  track each other closely, so the correlations are lower than the paper's.
+  below 1.5 cm: it falls during the first few tenths of a second, while the camera observes from
+  its start, then grows to 2–4 cm (Figs. 5 and 6; in our 100-run study 2.64 cm for the centroid
+  and 3.50 cm for the supremum objective after the warm-up). The run-averaged error and trace
+  curves then do not track each other closely, so the correlations are lower than the paper's
+  (100 runs: −0.10 centroid, 0.78 supremum).
 * **The orderings** (Fig. 7: which objective has the lower trace; which has the smaller max − mean
   gap) are the paper's claims that do not depend on the absolute error level; the verdict lines say
   whether this run agrees.
@@ -592,12 +603,16 @@ for o, d in arrays.items():
     print(f"{o:9s}: camera distance {dist[0]:.2f} m at the start -> {dist[-1]:.2f} m at the end (mean over runs)")
 """),
     md(r"""
-The camera does not close in on the formation: on average it backs away. The relative next best
-view alone always prefers a shorter range (Σ shrinks with range), but the realization descends ψ̂,
-and with ρ = 1e-2 at these distances the barrier term — every target prefers to sit deeper inside
-a wider view, which a camera farther away has — outweighs ψ's pull toward a view only 3.3 cm away
-(notebook 02 shows the same on single instances). Farther away every observation is worse (the
-range variance grows with z⁴), and the errors grow with the distance.
+The camera does not close in on the formation: on average it backs away, steadily under the
+supremum objective (from 1.5 m to about 3.2 m), a little under the centroid objective (to about
+1.8 m). The relative next best view alone always prefers a shorter range (Σ shrinks with range),
+but the realization descends ψ̂, and with ρ = 1e-2 at these distances the barrier term — every
+target prefers to sit deeper inside a wider view, which a camera farther away has — outweighs ψ's
+pull toward a view only 3.3 cm away (notebook 02 shows the same on single instances). At 1.5–3 m
+the barrier also holds ψ above the frame's 1e-6 m² "realized" threshold, so almost every frame
+(all but a handful of the 28,200 per objective in our 100-run study) ends at its travel limit,
+spending the whole 3.3 cm on descending ψ̂. Farther away every observation is worse (the range
+variance grows with z⁴), and the errors grow with the distance.
 
 ## 2. How much depends on ρ
 
@@ -670,16 +685,18 @@ display(Image(filename=str(fig_target_errors(arrays_a, odir / "fig_target_errors
 display(viz.fig_camera_distance(arrays_a, odir / "camera_distance.png", title="asymmetric set: where the camera goes"))
 """),
     md(r"""
-The camera has to stay far enough back to keep the outlier and the cluster in one view (about 3 m,
-the start sphere's radius), so every error is larger than on the rings. The per-target table is
-where the objectives should differ: the supremum objective spends its moves on the worst-localized
-target, which is often the outlier. Whether it really gives the outlier a smaller trace and error
-than the centroid objective, and whether that adds up to a lower mean or maximum error, is what
-the tables say for this run; with only a few runs the comparison is noisy. In our 100-run study
-(paper's ρ) the supremum gave the outlier a slightly smaller trace and error, the cluster paid for
-it, and the overall mean and maximum errors were not lower than the centroid's: the advantage the
-paper reports did not show. As with the Olympic study, the settings the paper does not give are
-ours, and the outcome depends on them.
+The camera has to stay far enough back to keep the outlier and the cluster in one view (it starts
+about 3 m away, the start sphere's radius), so every error is larger than on the rings. The
+per-target table is where the objectives should differ: the supremum objective spends its moves on
+the worst-localized target, which is often the outlier. Whether it really gives the outlier a
+smaller trace and error than the centroid objective, and whether that adds up to a lower mean or
+maximum error, is what the tables say for this run; with only a few runs the comparison is noisy.
+In our 100-run study (paper's ρ) it did not: under the supremum objective the camera backed away
+(to about 3.9 m, the centroid objective's closed in to about 2.5 m), and every target, the outlier
+included, ended with a larger error and trace (outlier 9.5 cm / 92 cm² against 6.0 cm / 33 cm²);
+the mean error was 8.69 cm against 4.80 cm and the worst target's 16.5 cm against 10.1 cm, with
+no target out of view under either. The advantage the paper reports did not show. As with the
+Olympic study, the settings the paper does not give are ours, and the outcome depends on them.
 """),
 ]
 

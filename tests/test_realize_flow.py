@@ -127,7 +127,7 @@ def test_masked_targets_do_not_count(n):
         np.testing.assert_allclose(np.array(a), np.array(b), rtol=1e-12, atol=1e-15)
     sub_spec = RealizationSpec(CAM, r, R, X[keep], spec.objective, spec.view, rho=spec.rho)
     want = realize_flow(sub_spec, max_travel=0.02, **NOSTOP)
-    run = flow_runner(CAM, n)
+    run = flow_runner(CAM, n, masked=True)
     from mnbv_opt.realize_flow import DT0, flow_consts
 
     with run.lock:
@@ -137,6 +137,9 @@ def test_masked_targets_do_not_count(n):
                   flow_consts(**NOSTOP), DT0)  # and back to all targets: the mask is reset
         assert run.mask.min() == 1.0
     np.testing.assert_allclose(s[:3], want.position, rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="no mask"):
+        flow_runner(CAM, n).solve(X, spec.view, spec.objective, r, R, spec.rho, spec.gain, sub_spec.margin, 0.02,
+                                  flow_consts(**NOSTOP), DT0, mask=keep)
 
 
 def test_batched_barrier_equals_the_loop_builder():
