@@ -138,6 +138,7 @@ class RealizationNLP:
     solvers: dict = field(default_factory=dict)
     solver_seconds: dict = field(default_factory=dict)
     buffers: dict = field(default_factory=dict)
+    _report: object = None
 
     N_ORTH = 6  # the first six entries of g: RᵀR = I
     I_DET = 6  # g[6]: det R >= 0
@@ -167,6 +168,27 @@ class RealizationNLP:
             self.solvers[key] = S
             self.solver_seconds[key] = time.perf_counter() - t0
         return S
+
+    def report(self, spec: RealizationSpec, r, R) -> tuple:
+        """``(ψ, ψ̂ formula, per-target smallest slack (n,), max|RᵀR - I|, det R)`` at (r, R) in one
+        compiled call (:func:`mnbv_opt.symbolic.pose_report_graph`; the arrays are this object's
+        buffers: copy what you keep)."""
+        B = self._report
+        if B is None:
+            from mnbv_opt.compiled import Buffered, compiled
+            from mnbv_opt.symbolic import pose_report_graph
+
+            B = self._report = Buffered(compiled(pose_report_graph(self.camera, self.n)))
+            B.R = B.args[1].reshape(3, 3).T  # R, stored column-major
+        a = B.args
+        a[0][:] = r
+        B.R[...] = R
+        a[2][:] = spec.targets.ravel()
+        a[3][:] = spec.view
+        a[4][:] = spec.objective
+        a[5][0] = spec.rho
+        psi, psi_hat, slack, ortho, det = B()
+        return psi[0], psi_hat[0], slack, ortho[0], det[0]
 
     def buffered(self, opts_key: tuple, warm: bool) -> _BufferedSolver:
         """The solver of :meth:`solver` behind zero-copy buffers (cached per option set)."""
@@ -311,35 +333,21 @@ def _pose(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return x[:3].copy(), x[3:12].reshape(3, 3, order="F").copy()
 
 
-def _pose_report(spec: RealizationSpec, r, R) -> tuple:
-    """:func:`check_pose` and :func:`~mnbv_opt.realization.evaluate` of a returned pose, from one
-    computation of the relative targets: ``(ok, problems, numbers, ψ, ψ̂, margin, active)`` with
-    ``active`` the number of targets whose smallest slack is within ACTIVE_TOL of the margin."""
+def _pose_report(prob: RealizationNLP, spec: RealizationSpec, r, R) -> tuple:
+    """:func:`check_pose` and :func:`~mnbv_opt.realization.evaluate` of a returned pose in one
+    compiled call (:meth:`RealizationNLP.report`, the same formulas; they agree to rounding):
+    ``(ok, problems, numbers, ψ, ψ̂, margin, active)`` with ``active`` the number of targets whose
+    smallest slack is within ACTIVE_TOL of the margin."""
     if not np.isfinite(R).all() or not np.isfinite(r).all():
         ok, problems, nums = check_pose(spec, r, R)
         return ok, problems, nums, math.nan, math.nan, math.nan, 0
-    cam = spec.camera
-    w, b, f = cam.width, cam.baseline, cam.focal
-    P = (spec.targets - r) @ R
-    x, y, z = P[:, 0], P[:, 1], P[:, 2]
-    hx = (w * z - b * f) / (2 * f)
-    hy = w * z / (2 * f)
-    per_target = np.minimum(np.minimum(hx - np.abs(x), hy - np.abs(y)), z - b * f / w)
+    psi, psi_hat, per_target, ortho, det = prob.report(spec, r, R)
     margin = float(per_target.min())
-    e = R @ spec.view - spec.objective + r
-    psi = float(e @ e)
-    if margin <= 0:
-        psi_hat = math.inf
-    else:
-        phi = np.stack([hx**2 - x**2, hy**2 - y**2, z**2 - (b * f / w) ** 2], axis=1)  # as evaluate()
-        psi_hat = psi + spec.rho / spec.n * float(np.sum(1.0 / phi))
-    ortho = float(np.abs(R.T @ R - _EYE).max())
-    (a, b_, c), (d, e_, f_), (g, h, i) = R.tolist()
-    det = a * (e_ * i - f_ * h) - b_ * (d * i - f_ * g) + c * (d * h - e_ * g)  # of a 3x3, as a scalar formula
+    psi_hat = float(psi_hat) if margin > 0 else math.inf
     problems = _pose_problems(spec, ortho, det, margin)
     active = int(np.count_nonzero(per_target <= spec.margin + ACTIVE_TOL))
-    return not problems, problems, {"orthogonality_error": ortho, "det": det, "min_slack": margin}, psi, psi_hat, \
-        margin, active
+    return not problems, problems, {"orthogonality_error": ortho, "det": det, "min_slack": margin}, float(psi), \
+        psi_hat, margin, active
 
 
 _EYE = np.eye(3)
@@ -437,12 +445,14 @@ def realize_nlp(
     Raises :class:`~mnbv_opt.errors.InputError` if a target is outside the view at the start
     (``spec.check_start()``). A failed solve is returned with ``success = False``, never raised.
     """
-    spec.check_start()
+    prob = build_nlp(spec.camera, spec.n)
+    psi_start, _, slack0, _, _ = prob.report(spec, spec.position, spec.rotation)
+    if not slack0.min() > spec.margin + 1e-12:  # at or near the margin: the check that names the target
+        spec.check_start()
     if max_travel is not None and not (np.isfinite(max_travel) and max_travel >= 0):
         raise InputError(f"max_travel must be a finite number >= 0 m, got {max_travel}")
+    psi_start = float(psi_start)  # ψ (13) at the start
     res = _solve_once(spec, warm, motion_weight, ipopt_options, tol, max_travel)
-    e0 = spec.rotation @ spec.view - spec.objective + spec.position
-    psi_start = float(e0 @ e0)  # ψ (13) at the start
     if res.success and res.psi > psi_start * (1 + 1e-9) + 1e-14:
         opts = dict(ipopt_options or {})
         opts["mu_strategy"] = "monotone"
@@ -509,7 +519,7 @@ def _solve_once(spec, warm, motion_weight, ipopt_options, tol, max_travel=None) 
         warm_out = None
         objective = float("nan")
     r, R = _pose(xs)
-    ok, problems, nums, psi, psi_hat, margin, active = _pose_report(spec, r, R)
+    ok, problems, nums, psi, psi_hat, margin, active = _pose_report(prob, spec, r, R)
     if max_travel is not None:
         moved = float(np.linalg.norm(r - spec.position))
         if moved > float(max_travel) + 1e-9:

@@ -269,6 +269,27 @@ def guard_graph(cam: StereoCamera, n: int) -> ca.Function:
     return _mapped_over_targets(f"guard_{int(n)}", kernel, n, 2)
 
 
+@lru_cache(maxsize=64)
+def pose_report_graph(cam: StereoCamera, n: int) -> ca.Function:
+    """``pose_report_n(r, R, X (3 x n), p_o, x_o, rho) -> (psi, psi_hat, slack (1 x n), ortho, det)``
+    at a pose (r, R): ψ (13), the formula (19) of ψ̂ (meaningful only where every slack is > 0), each
+    target's smallest signed slack of (14), ``max|RᵀR - I|`` and ``det R`` — what the NLP's
+    independent check of Ipopt's answer needs, in one call (the same formulas as
+    :func:`mnbv_opt.realization.evaluate` and :func:`mnbv_opt.realize_nlp.check_pose`)."""
+    n = int(n)
+    r, R, X = ca.SX.sym("r", 3), ca.SX.sym("R", 3, 3), ca.SX.sym("X", 3, n)
+    p_o, x_o, rho = ca.SX.sym("p_o", 3), ca.SX.sym("x_o", 3), ca.SX.sym("rho")
+    psi = sx_psi(r, R, p_o, x_o)
+    Q = sx_relative_batch(r, R, X)
+    slacks = sx_fov_linear_batch(cam, Q)
+    per_target = ca.fmin(ca.fmin(ca.fmin(slacks[0, :], slacks[1, :]), ca.fmin(slacks[2, :], slacks[3, :])),
+                         slacks[4, :])
+    psi_hat = psi + sx_barrier_batch(cam, r, R, X, rho)
+    ortho = ca.mmax(ca.fabs(ca.mtimes(R.T, R) - ca.SX.eye(3)))
+    return ca.Function(f"pose_report_{n}", [r, R, X, p_o, x_o, rho], [psi, psi_hat, per_target, ortho, ca.det(R)],
+                       ["r", "R", "X", "p_o", "x_o", "rho"], ["psi", "psi_hat", "slack", "ortho", "det"])
+
+
 # ------------------------------------------------------------------------------- camera Functions
 @dataclass
 class CameraGraphs:

@@ -8,6 +8,8 @@ from mnbv_opt.realization import RealizationSpec, evaluate
 from mnbv_opt.realize_nlp import _NumpyNLP, build_nlp, realize_nlp, slsqp_check
 from mnbv_opt.symbolic import exp_so3
 
+from conftest import random_rotation
+
 CAM = paper_camera()
 START = np.array([0.0, -2.0, 1.0])
 # five targets 1.8-2.9 m in front of the camera, spread wide horizontally (outer ones ~0.3-0.5 m inside the view)
@@ -67,9 +69,12 @@ def test_realizable_view_reaches_psi_zero(spec):
     assert_rotation(res.rotation)
     assert np.all(CAM.in_view(spec.relative_targets(res.position, res.rotation)))
     assert res.min_fov_margin > 0
-    # the reported numbers are those of the reference evaluation at the returned pose
+    # the reported numbers are those of the reference evaluation at the returned pose (the NLP
+    # computes them in one compiled call of the same formulas: equal to rounding)
     psi, psi_hat, margin = evaluate(spec, res.position, res.rotation)
-    assert (res.psi, res.psi_hat, res.min_fov_margin) == (psi, psi_hat, margin)
+    assert res.psi == pytest.approx(psi, rel=1e-9, abs=1e-22)
+    assert res.psi_hat == pytest.approx(psi_hat, rel=1e-13)
+    assert res.min_fov_margin == pytest.approx(margin, rel=1e-13, abs=1e-15)
     assert np.isfinite(res.psi_hat) and res.psi_hat > res.psi
     assert res.iterations == res.extra["ipopt_iterations"] > 0
     assert res.seconds > 0
@@ -263,3 +268,21 @@ def test_travel_limit_inside_the_nlp():
     assert lim.psi < evaluate(spec, spec.position, spec.rotation)[0]
     with pytest.raises(InputError, match="max_travel"):
         realize_nlp(spec, max_travel=-1.0)
+
+
+def test_compiled_pose_report_matches_numpy(rng):
+    """The one-call report of a pose (ψ, ψ̂, per-target slack, orthogonality error, det) against
+    evaluate() and check_pose(), also for a perturbed, non-orthogonal R."""
+    r0 = np.array([0.0, -4.0, 0.5])
+    R0 = random_rotation(rng)
+    P = np.column_stack([rng.uniform(-0.3, 0.3, 4), rng.uniform(-0.3, 0.3, 4), rng.uniform(1.5, 3.0, 4)])
+    spec = RealizationSpec(CAM, r0, R0, P @ R0.T + r0, P[0] @ R0.T + r0, P[0] * 0.97)
+    prob = build_nlp(spec.camera, spec.n)
+    for R in (spec.rotation, spec.rotation + 1e-3 * rng.normal(size=(3, 3))):
+        r = spec.position + 1e-2 * rng.normal(size=3)
+        psi, psi_hat, slack, ortho, det = prob.report(spec, r, R)
+        want = evaluate(spec, r, R)
+        assert psi == pytest.approx(want[0], rel=1e-12) and psi_hat == pytest.approx(want[1], rel=1e-12)
+        np.testing.assert_allclose(slack, CAM.fov_slacks(spec.relative_targets(r, R)).min(axis=1), rtol=0, atol=1e-14)
+        assert ortho == pytest.approx(np.abs(R.T @ R - np.eye(3)).max(), rel=1e-9, abs=1e-16)
+        assert det == pytest.approx(np.linalg.det(R), rel=1e-13)
