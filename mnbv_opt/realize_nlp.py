@@ -43,8 +43,14 @@ Design choices
   (camera, n) (and per option set) and cached; targets, p_o, x̂_o, r0, R0, margin and μ_m are NLP
   parameters ``p``. Layout: ``p = [vec(X) (3n, target by target), p_o, x̂_o, r0, vec(R0), margin,
   μ_m]``; ``x = [r, vec(R)]`` with vec column-major (R's columns, the camera axes, one after another).
-* **Barrier update.** ``mu_strategy = adaptive`` (Ipopt's quality-function oracle): on random
-  instances it took about 40 % fewer iterations than the monotone default, cold and warm.
+* **Barrier update.** ``mu_strategy = adaptive``: on random instances it took about 40 % fewer
+  iterations than the monotone default, cold and warm; with LOQO's μ oracle (``mu_oracle = loqo``)
+  instead of the quality function, a warm start from the neighbouring instance needs 2 iterations
+  instead of 3 and a binding instance that sent the quality-function oracle to a poor basin (see
+  the guard in :func:`realize_nlp`) is solved directly. ``fast_step_computation = yes`` skips the
+  residual check of the KKT solves (~8 % per solve; these systems are tiny and well scaled).
+  Ipopt's own per-solve set-up (options, MUMPS's analysis, allocations) is most of a warm solve's
+  ~1.2-1.8 ms.
 * **Warm starts.** A second solver with ``warm_start_init_point = yes``, a small ``mu_init`` and
   tiny bound pushes takes the primal point and both multiplier vectors of a previous solve
   (``Realization.extra["warm"]``).
@@ -105,6 +111,7 @@ _IPOPT_BASE = {
     "bound_relax_factor": 0.0,
     "mu_strategy": "adaptive",
     "mu_oracle": "loqo",  # the adaptive μ by LOQO's rule: fewer linear solves per iteration than the quality function
+    "fast_step_computation": "yes",  # no residual check of the (tiny, well-scaled) KKT solves: ~8 % per solve
     "max_iter": 500,
 }
 _IPOPT_WARM = {
@@ -419,7 +426,8 @@ def realize_nlp(
     ``ipopt_options``: Ipopt options by name (``"max_iter"`` or ``"ipopt.max_iter"``); the nlpsol-level
     names (``print_time``, ``jit``, ...) go to CasADi. Defaults: silent (``print_level 0``,
     ``sb yes``, ``print_time`` false), MUMPS, ``tol`` (argument), ``bound_relax_factor = 0``,
-    ``mu_strategy = adaptive``, ``max_iter = 500``; warm: ``warm_start_init_point = yes``,
+    ``mu_strategy = adaptive`` with ``mu_oracle = loqo``, ``fast_step_computation = yes``,
+    ``max_iter = 500``; warm: ``warm_start_init_point = yes``,
     ``mu_init = 1e-6``, bound pushes 1e-9. Each option set gets its own cached solver.
 
     Returns a :class:`Realization` with ``method = "nlp"``, ``status`` = Ipopt's return status,
