@@ -121,7 +121,9 @@ def _balance(spec: RealizationSpec, r, R, g_r, w) -> float:
     g_psi, w_psi, _ = _psi_field(spec, r, R)
     K = spec.gain
     den = K * (g_psi @ g_psi) + 2 * (w_psi @ w_psi)
-    return abs(K * (g_psi @ g_r) + 2 * (w_psi @ w)) / den if den > 0 else math.inf
+    if not (den > 0 and g_r @ g_r <= rf.BALANCE_PULL**2 * (g_psi @ g_psi)):
+        return math.inf
+    return abs(K * (g_psi @ g_r) + 2 * (w_psi @ w)) / den
 
 
 def numpy_realize_flow(
@@ -151,10 +153,11 @@ def numpy_realize_flow(
     f, psi, margin, g_r, g_R = _barrier_state(spec, r, R)
     path, it, acc, status = 0.0, 0, 0, ""
     psi_ref, stall = psi, 0
-    bal = _balance(spec, r, R, g_r, _vee(g_R))
+    held = int(_balance(spec, r, R, g_r, _vee(g_R)) < balance_tol)  # accepted steps in a row with the barrier holding ψ
     while True:
         gn = math.sqrt(g_r @ g_r + np.sum(g_R * g_R))
-        if gn < grad_tol or psi < view_tol or bal < balance_tol or (stall_steps > 0 and stall >= stall_steps):
+        if (gn < grad_tol or psi < view_tol or (balance_tol > 0 and held >= rf.BALANCE_STEPS)
+                or (stall_steps > 0 and stall >= stall_steps)):
             status = "converged"
             break
         if it >= max_iter:
@@ -185,12 +188,13 @@ def numpy_realize_flow(
             acc += 1
             path += float(np.linalg.norm(r_c - r))
             # as the compiled step: progress (ψ down by stall_rtol or ψ̂ at a rate above stall_hat_rtol)
-            if psi_c < psi_ref * (1 - stall_rtol) or dec > stall_hat_rtol * abs(f) * dt_eff:
+            hat_progress = dec > stall_hat_rtol * abs(f) * dt_eff
+            if psi_c < psi_ref * (1 - stall_rtol) or hat_progress:
                 psi_ref, stall = psi_c, 0
             else:
                 stall += 1
             r, R, f, psi, margin, g_r, g_R = r_c, R_c, f_c, psi_c, m_c, g_rc, g_Rc
-            bal = _balance(spec, r, R, g_r, w_c)
+            held = held + 1 if (_balance(spec, r, R, g_r, w_c) < balance_tol and not hat_progress) else 0
             if capped:
                 status = "travel_limit"
                 break

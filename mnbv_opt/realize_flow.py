@@ -30,8 +30,11 @@ path never exceeds it.
 
 **Stops.** Gradient norm, decrease of ψ̂ below ``psi_tol``, ``max_iter``, the travel limit, ψ below
 ``view_tol`` (the view realized), and two for "the view realized as closely as the barrier allows":
-*balance* (default): the flow changes ψ at less than ``balance_tol`` (1 %) of the rate ψ alone would
-(:func:`_balance`); *stall*: 50 accepted steps with ψ down by less than 0.1 % and ψ̂ falling at a
+*balance* (default): for 20 accepted steps in a row the flow has changed ψ at less than
+``balance_tol`` (5 %) of the rate ψ alone would, ψ̂'s translational gradient has been at most half
+of ψ's (the barrier holds ψ) and ψ̂ has fallen at a relative rate below 1e-5 per unit of flow time
+(:func:`_balance`; the window and the ψ̂ test keep transients and slow escapes from a binding
+field of view from passing for the floor); *stall*: 50 accepted steps with ψ down by less than 0.1 % and ψ̂ falling at a
 rate below 1e-5 per unit of flow time. Why they are needed: ψ's floor is not 0. Where ∇_r ψ̂ = 0,
 ``2 (R p_o - x̂_o + r) = (ρ/n) R Σᵢ aᵢ`` (the barrier pushes the camera back), so ψ settles near
 ``((ρ/2n) |Σᵢ aᵢ|)²``: ~4e-7 m² on the bundled Olympic instance (targets 4.4-4.9 m away), 5e-5 to
@@ -89,7 +92,7 @@ STATE = {
     "last_accepted": 27,  # 1 if the step that produced this column was accepted
     "psi_ref": 28,  # ψ at the last accepted step that decreased it by more than stall_rtol
     "stall": 29,  # accepted steps since then
-    "balance": 30,  # |dψ/dt| along the flow over its rate under ψ alone (see :func:`_balance`)
+    "balance": 30,  # accepted steps in a row at which the barrier held ψ (see :func:`_balance`)
 }
 NX = 31
 _I_MARGIN, _I_STATUS, _I_ACC = STATE["margin"], STATE["status"], STATE["last_accepted"]
@@ -129,8 +132,13 @@ STALL_STEPS = 50
 STALL_RTOL = 1e-3
 STALL_HAT_RTOL = 1e-5
 #: default balance stop: "view realized as closely as the barrier allows" once the flow changes ψ at
-#: less than 1 % of the rate ψ alone would (:func:`_balance`; 0: off)
-BALANCE_TOL = 1e-2
+#: less than 5 % of the rate ψ alone would (:func:`_balance`; 0: off) ...
+BALANCE_TOL = 5e-2
+#: ... counted only where |∇_r ψ̂| <= BALANCE_PULL |∇_r ψ| (the barrier holds ψ; see :func:`_balance`)
+BALANCE_PULL = 0.5
+#: ... with ψ̂ falling at a relative rate below STALL_HAT_RTOL, and only after this many accepted steps
+#: in a row satisfied all three (a transient passes through; a slow escape still lowers ψ̂)
+BALANCE_STEPS = 20
 #: default local error per step of the flow's integration (m; :func:`_build_pieces`, step 4b)
 STEP_TOL = 1e-4
 _START_TOL = 1e-9  # m: below margin + this, the start is checked by RealizationSpec.check_start
@@ -141,15 +149,20 @@ def _balance(r, R, p_o, x_o, K, g_r, w):
     """How much the flow still changes ψ: ``|⟨∇ψ, ∇ψ̂⟩| / ⟨∇ψ, ∇ψ⟩`` in the flow's metric
     (``⟨a, b⟩ = K a_r·b_r + 2 a_w·b_w``, the ``2`` from ``‖skew(w)‖_F² = 2|w|²``), i.e. ``|dψ/dt|``
     along the flow (20) over its rate under ψ alone (1 far from the view, 0 where the barrier balances
-    ψ's pull). Where it is small the barrier holds ψ at its floor and what is left of the flow is a
-    drift along ψ's minimizers; unlike a stall test on ψ̂'s decrease per step it does not depend on
-    the step size. SX or MX; +inf where ∇ψ = 0."""
+    ψ's pull) — and +inf unless the barrier really holds ψ: ψ̂'s translational gradient at most
+    :data:`BALANCE_PULL` times ψ's (where ∇_r ψ̂ = 0 the barrier's push equals ψ's pull; far from
+    the view ψ's pull dominates and ∇_r ψ̂ ≈ ∇_r ψ). Without that second test the ratio also passes
+    through 0 in transients, where the flow turns from raising ψ (the barrier winning) to lowering it.
+    Where it is small the barrier holds ψ at its floor and what is left of the flow is a drift along
+    ψ's minimizers; unlike a stall test on ψ̂'s decrease per step it does not depend on the step
+    size. SX or MX; +inf where ∇ψ = 0."""
     d = r - x_o
     g_psi = 2 * (ca.mtimes(R, p_o) + d)
     w_psi = ca.cross(p_o, ca.mtimes(R.T, d))
     num = K * ca.dot(g_psi, g_r) + 2 * ca.dot(w_psi, w)
     den = K * ca.dot(g_psi, g_psi) + 2 * ca.dot(w_psi, w_psi)
-    return ca.if_else(den > 0, ca.fabs(num) / ca.if_else(den > 0, den, 1.0), ca.inf)
+    held = ca.dot(g_r, g_r) <= BALANCE_PULL**2 * ca.dot(g_psi, g_psi)
+    return ca.if_else(ca.logic_and(den > 0, held), ca.fabs(num) / ca.if_else(den > 0, den, 1.0), ca.inf)
 
 
 def _scalars(q):
@@ -182,7 +195,7 @@ def _build_pieces() -> tuple[ca.Function, ca.Function]:
     conv_g = gn < P["grad_tol"]
     realized = s[STATE["psi"]] < P["view_tol"]
     stalled = ca.logic_and(P["stall_steps"] > 0, s[STATE["stall"]] >= P["stall_steps"])
-    balanced = s[STATE["balance"]] < P["balance_tol"]
+    balanced = ca.logic_and(P["balance_tol"] > 0, s[STATE["balance"]] >= BALANCE_STEPS)
     hit_iter = it >= P["max_iter"]
     remaining = P["max_travel"] - path
     no_travel = remaining <= 0
@@ -245,7 +258,8 @@ def _build_pieces() -> tuple[ca.Function, ca.Function]:
     # stall bookkeeping: an accepted step makes progress if it lowers ψ by more than stall_rtol
     # (relative to the last such step) or ψ̂ by more than stall_hat_rtol (relative, this step)
     psi_ref, stall = s[STATE["psi_ref"]], s[STATE["stall"]]
-    progress = ca.logic_or(psi_c < psi_ref * (1 - P["stall_rtol"]), dec > P["stall_hat_rtol"] * ca.fabs(f) * dt_eff)
+    hat_progress = dec > P["stall_hat_rtol"] * ca.fabs(f) * dt_eff  # ψ̂ still falls at a relative rate above it
+    progress = ca.logic_or(psi_c < psi_ref * (1 - P["stall_rtol"]), hat_progress)
 
     s_new = ca.vertcat(
         pick(r_c, r), pick(vR_c, s[STATE["R"]]), dt_new, pick(path + step_len, path),
@@ -253,7 +267,9 @@ def _build_pieces() -> tuple[ca.Function, ca.Function]:
         pick(g_c, g_r), pick(w_c, w), pick(gn_c, gn),
         it + attempt, acc + accept, st_new, accept,
         pick(ca.if_else(progress, psi_c, psi_ref), psi_ref), pick(ca.if_else(progress, 0, stall + 1), stall),
-        pick(_balance(r_c, ca.reshape(vR_c, 3, 3), P["p_o"], P["x_o"], K, g_c, w_c), s[STATE["balance"]]),
+        pick(ca.if_else(ca.logic_and(_balance(r_c, ca.reshape(vR_c, 3, 3), P["p_o"], P["x_o"], K, g_c, w_c)
+                                     < P["balance_tol"], ca.logic_not(hat_progress)),
+                        s[STATE["balance"]] + 1, 0), s[STATE["balance"]]),
     )
     decide = ca.Function(
         "flow_decide", [s, q, dt_eff, capped, attempt, r_c, vR_c, f_c, psi_c, m_c, g_c, w_c], [s_new]
@@ -298,7 +314,8 @@ def _build_step(cam: StereoCamera, n: int, masked: bool = False) -> tuple[ca.Fun
     dt0 = sym("dt0")
     f0, psi0, m0, g0, w0 = core(pose[:3], ca.reshape(pose[3:], 3, 3), X, p_o, x_o, rho, mask)
     gn0 = ca.sqrt(ca.dot(g0, g0) + 2 * ca.dot(w0, w0))
-    bal0 = _balance(pose[:3], ca.reshape(pose[3:], 3, 3), p_o, x_o, q[7], g0, w0)
+    Q = _scalars(q)
+    bal0 = ca.if_else(_balance(pose[:3], ca.reshape(pose[3:], 3, 3), p_o, x_o, Q["gain"], g0, w0) < Q["balance_tol"], 1, 0)
     z = ca.DM.zeros(1)
     init = ca.Function(
         f"flow_init_{n}", [pose, dt0, par],
@@ -533,8 +550,10 @@ def realize_flow(
     stall_steps, stall_rtol, stall_hat_rtol : stop ("converged") once ``stall_steps`` accepted steps
         in a row have neither lowered ψ by a relative ``stall_rtol`` nor ψ̂ at a relative rate above
         ``stall_hat_rtol`` per unit of flow time (defaults 50, 1e-3, 1e-5). ``stall_steps=0``: off.
-    balance_tol : stop ("converged") once the flow changes ψ at less than this fraction of the rate
-        ψ alone would (default 1e-2): the barrier holds ψ at its floor and the view is realized as
+    balance_tol : stop ("converged") once, for BALANCE_STEPS (20) accepted steps in a row, the flow
+        has changed ψ at less than this fraction of the rate ψ alone would (default 5e-2), with ψ̂'s
+        translational gradient at most BALANCE_PULL (½) of ψ's and ψ̂ falling at a relative rate
+        below ``stall_hat_rtol``: the barrier holds ψ at its floor and the view is realized as
         closely as ρ allows; 0: off. With both this and the stall stop off the flow keeps
         descending ψ̂ after ψ has settled, drifting along ψ's family of minimizers, until
         max_travel, max_iter or ψ̂'s minimizer (see the module notes).

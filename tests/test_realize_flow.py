@@ -370,35 +370,57 @@ def test_view_tol_stops_when_the_view_is_realized():
 
 
 def _balance_numpy(spec, r, R):
-    """The balance ratio |⟨∇ψ, ∇ψ̂⟩| / ⟨∇ψ, ∇ψ⟩ (metric K on r, 2 on w) from the numpy gradients."""
+    """The balance ratio |⟨∇ψ, ∇ψ̂⟩| / ⟨∇ψ, ∇ψ⟩ (metric K on r, 2 on w) and the pull ratio
+    |∇_r ψ̂| / |∇_r ψ| from the numpy gradients."""
     g_r, g_R = barrier_gradient_analytic(spec, r, R)
     w = np.array([g_R[2, 1], g_R[0, 2], g_R[1, 0]])
     d = r - spec.objective
     g_psi, w_psi = 2 * (R @ spec.view + d), np.cross(spec.view, R.T @ d)
     K = spec.gain
-    return abs(K * g_psi @ g_r + 2 * w_psi @ w) / (K * g_psi @ g_psi + 2 * w_psi @ w_psi)
+    ratio = abs(K * g_psi @ g_r + 2 * w_psi @ w) / (K * g_psi @ g_psi + 2 * w_psi @ w_psi)
+    return ratio, np.linalg.norm(g_r) / np.linalg.norm(g_psi)
 
 
 def test_balance_rule_stops_when_the_view_has_settled():
-    """Default stop on a realizable instance: once the flow changes ψ at < 1 % of the rate ψ alone
-    would (the barrier holds ψ at its floor), it stops. On the same path as the drifting flow (no
-    early stop) it stops at the first accepted pose where the ratio, recomputed in numpy from the
-    recorded poses, is below 1e-2, with ψ below 0.1 % of its start and within 10 % of the lowest
-    ψ the drifting flow reaches within the same travel, having used less travel."""
+    """Default stop on a realizable instance: once the barrier holds ψ at its floor (the flow
+    changes ψ at < 5 % of the rate ψ alone would, ψ̂'s translational gradient at most half of ψ's,
+    ψ̂ settled) for 20 accepted steps, it stops. On the same path as the drifting flow (no early
+    stop) the 20 accepted poses before the stop all pass the two gradient tests, recomputed in numpy
+    from the recorded poses, and the start does not; ψ is below 0.1 % of its start and within 50 % of
+    the lowest ψ the drifting flow reaches in 2000 steps (metres further on), with far less travel."""
+    from mnbv_opt.realize_flow import BALANCE_PULL, BALANCE_STEPS, BALANCE_TOL
+
     spec = realizable(4)
-    full = realize_flow(spec, max_travel=0.0333, **NOSTOP, record=True)
-    res = realize_flow(spec, max_travel=0.0333)
+    full = realize_flow(spec, max_iter=2000, **NOSTOP, record=True)
+    res = realize_flow(spec)
     assert res.status == "converged" and "balanced" in res.extra["stop"] and res.success
     k = res.extra["accepted"]
     assert np.allclose(res.position, full.extra["trace_position"][k], atol=1e-15, rtol=0)
-    ratios = [_balance_numpy(spec, r, R) for r, R in zip(full.extra["trace_position"], full.extra["trace_rotation"],
-                                                          strict=True)]
-    assert int(np.argmax(np.array(ratios) < 1e-2)) == k and ratios[0] > 0.5
+    held = [ratio < BALANCE_TOL and pull <= BALANCE_PULL
+            for ratio, pull in (_balance_numpy(spec, r, R)
+                                for r, R in zip(full.extra["trace_position"], full.extra["trace_rotation"], strict=True))]
+    assert all(held[k - BALANCE_STEPS + 1 : k + 1]) and not held[0]
     tp = full.extra["trace_psi"]
-    assert res.psi <= 1e-3 * tp[0] and res.psi <= 1.1 * tp.min()
-    assert res.extra["path_length"] < full.extra["path_length"]
+    assert res.psi <= 1e-3 * tp[0] and res.psi <= 1.5 * tp.min()
+    assert res.extra["path_length"] < 0.1 * full.extra["path_length"]
     with pytest.raises(InputError, match="balance_tol"):
         realize_flow(spec, balance_tol=-1.0)
+
+
+def test_balance_rule_waits_out_a_binding_transient():
+    """A field-of-view-binding instance where the barrier holds ψ at ~2 m² for a while before the
+    flow finds its way to ψ ~ 1e-5 m² (found by a review: the bare ratio test stopped there): the
+    default stop must not end the flow at the transient."""
+    seed = 298
+    rng = np.random.default_rng(1000 + seed)
+    r0, R0, X, P = scene(seed, n=5, spread=0.95)
+    view = P[0] * np.array([rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(0.3, 1.0)])
+    view[2] = max(view[2], 0.3)
+    spec = RealizationSpec(CAM, r0, R0, X, X[0], view, rho=1e-2)
+    free = realize_flow(spec, **NOSTOP)
+    res = realize_flow(spec)
+    assert res.success and free.psi < 1e-4
+    assert res.psi < 1e-3  # not the transient's ~2 m²
 
 
 def test_stall_rule_stops_a_creeping_flow():
@@ -416,18 +438,17 @@ def test_stall_rule_stops_a_creeping_flow():
 
 def test_default_stops_wait_for_the_barrier_on_binding_instances():
     """On a field-of-view-binding instance (the view cannot be realized: ψ's floor is metres²) the
-    default stop comes once ψ has settled near the floor the flow reaches without early stops, and
-    only the slow drift that lowers ψ̂ by another ~1 % is cut (the flow without stops needs 20x
-    the steps for it)."""
+    default stop comes once ψ and ψ̂ have settled near what the flow reaches without early stops,
+    with fewer steps."""
     spec = binding(2)
     free = realize_flow(spec, **NOSTOP, record=True)
     assert free.status == "converged" and free.psi > 0.1
     th = free.extra["trace_psi_hat"]
     res = realize_flow(spec)
-    assert "balanced" in res.extra["stop"] and res.iterations < free.iterations / 10
-    assert free.psi_hat - 1e-15 <= res.psi_hat <= (1 + 2e-2) * free.psi_hat
-    assert res.psi <= 1.03 * free.psi
-    assert th[0] - res.psi_hat >= 0.98 * (th[0] - free.psi_hat)
+    assert "balanced" in res.extra["stop"] and res.iterations < free.iterations / 2
+    assert free.psi_hat - 1e-15 <= res.psi_hat <= (1 + 1e-3) * free.psi_hat
+    assert res.psi <= 1.01 * free.psi
+    assert th[0] - res.psi_hat >= 0.999 * (th[0] - free.psi_hat)
 
 
 @pytest.mark.parametrize("seed", [4, 5])
