@@ -188,13 +188,13 @@ def numpy_realize_flow(
             acc += 1
             path += float(np.linalg.norm(r_c - r))
             # as the compiled step: progress (ψ down by stall_rtol or ψ̂ at a rate above stall_hat_rtol)
-            hat_progress = dec > stall_hat_rtol * abs(f) * dt_eff
-            if psi_c < psi_ref * (1 - stall_rtol) or hat_progress:
+            hat_settled = dec <= rf.BALANCE_HAT_RTOL * abs(f) * dt_eff
+            if psi_c < psi_ref * (1 - stall_rtol) or dec > stall_hat_rtol * abs(f) * dt_eff:
                 psi_ref, stall = psi_c, 0
             else:
                 stall += 1
             r, R, f, psi, margin, g_r, g_R = r_c, R_c, f_c, psi_c, m_c, g_rc, g_Rc
-            held = held + 1 if (_balance(spec, r, R, g_r, w_c) < balance_tol and not hat_progress) else 0
+            held = held + 1 if (_balance(spec, r, R, g_r, w_c) < balance_tol and hat_settled) else 0
             if capped:
                 status = "travel_limit"
                 break

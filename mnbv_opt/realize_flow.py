@@ -32,10 +32,10 @@ path never exceeds it.
 ``view_tol`` (the view realized), and two for "the view realized as closely as the barrier allows":
 *balance* (default): for 20 accepted steps in a row the flow has changed ψ at less than
 ``balance_tol`` (5 %) of the rate ψ alone would, ψ̂'s translational gradient has been at most half
-of ψ's (the barrier holds ψ) and ψ̂ has fallen at a relative rate below 1e-5 per unit of flow time
+of ψ's (the barrier holds ψ) and ψ̂ has fallen at a relative rate below 1e-4 per unit of flow time
 (:func:`_balance`; the window and the ψ̂ test keep transients and slow escapes from a binding
-field of view from passing for the floor); *stall*: 50 accepted steps with ψ down by less than 0.1 % and ψ̂ falling at a
-rate below 1e-5 per unit of flow time. Why they are needed: ψ's floor is not 0. Where ∇_r ψ̂ = 0,
+field of view from passing for the floor); *stall*: 50 accepted steps with ψ down by less than
+0.1 % and ψ̂ falling at a rate below 1e-5 per unit of flow time. Why they are needed: ψ's floor is not 0. Where ∇_r ψ̂ = 0,
 ``2 (R p_o - x̂_o + r) = (ρ/n) R Σᵢ aᵢ`` (the barrier pushes the camera back), so ψ settles near
 ``((ρ/2n) |Σᵢ aᵢ|)²``: ~4e-7 m² on the bundled Olympic instance (targets 4.4-4.9 m away), 5e-5 to
 1e-4 m² for targets 1.5-3 m away, both with ρ = 1e-2; it scales with ρ². The minimizer of ψ̂ along
@@ -136,9 +136,14 @@ STALL_HAT_RTOL = 1e-5
 BALANCE_TOL = 5e-2
 #: ... counted only where |∇_r ψ̂| <= BALANCE_PULL |∇_r ψ| (the barrier holds ψ; see :func:`_balance`)
 BALANCE_PULL = 0.5
-#: ... with ψ̂ falling at a relative rate below STALL_HAT_RTOL, and only after this many accepted steps
-#: in a row satisfied all three (a transient passes through; a slow escape still lowers ψ̂)
+#: ... with ψ̂ falling at a relative rate below BALANCE_HAT_RTOL per unit of flow time, and only after
+#: this many accepted steps in a row satisfied all three (a transient passes through; a slow escape
+#: from a binding field of view still lowers ψ̂). 1e-4: on 80 random instances (notebook 02's kinds)
+#: the stops come after a median of 69 (easy) / ~1700 (binding) steps, at most 0.26 m of camera path
+#: on the easy ones (1e-5: up to 2.3 m); on 300 adversarial binding instances 8 % stop with ψ more
+#: than twice what the flow reaches later (1e-5: 1 %, 1e-3: 22 %)
 BALANCE_STEPS = 20
+BALANCE_HAT_RTOL = 1e-4
 #: default local error per step of the flow's integration (m; :func:`_build_pieces`, step 4b)
 STEP_TOL = 1e-4
 _START_TOL = 1e-9  # m: below margin + this, the start is checked by RealizationSpec.check_start
@@ -258,8 +263,8 @@ def _build_pieces() -> tuple[ca.Function, ca.Function]:
     # stall bookkeeping: an accepted step makes progress if it lowers ψ by more than stall_rtol
     # (relative to the last such step) or ψ̂ by more than stall_hat_rtol (relative, this step)
     psi_ref, stall = s[STATE["psi_ref"]], s[STATE["stall"]]
-    hat_progress = dec > P["stall_hat_rtol"] * ca.fabs(f) * dt_eff  # ψ̂ still falls at a relative rate above it
-    progress = ca.logic_or(psi_c < psi_ref * (1 - P["stall_rtol"]), hat_progress)
+    progress = ca.logic_or(psi_c < psi_ref * (1 - P["stall_rtol"]), dec > P["stall_hat_rtol"] * ca.fabs(f) * dt_eff)
+    hat_settled = dec <= BALANCE_HAT_RTOL * ca.fabs(f) * dt_eff  # ψ̂ falls at a relative rate below it
 
     s_new = ca.vertcat(
         pick(r_c, r), pick(vR_c, s[STATE["R"]]), dt_new, pick(path + step_len, path),
@@ -268,7 +273,7 @@ def _build_pieces() -> tuple[ca.Function, ca.Function]:
         it + attempt, acc + accept, st_new, accept,
         pick(ca.if_else(progress, psi_c, psi_ref), psi_ref), pick(ca.if_else(progress, 0, stall + 1), stall),
         pick(ca.if_else(ca.logic_and(_balance(r_c, ca.reshape(vR_c, 3, 3), P["p_o"], P["x_o"], K, g_c, w_c)
-                                     < P["balance_tol"], ca.logic_not(hat_progress)),
+                                     < P["balance_tol"], hat_settled),
                         s[STATE["balance"]] + 1, 0), s[STATE["balance"]]),
     )
     decide = ca.Function(
@@ -553,7 +558,7 @@ def realize_flow(
     balance_tol : stop ("converged") once, for BALANCE_STEPS (20) accepted steps in a row, the flow
         has changed ψ at less than this fraction of the rate ψ alone would (default 5e-2), with ψ̂'s
         translational gradient at most BALANCE_PULL (½) of ψ's and ψ̂ falling at a relative rate
-        below ``stall_hat_rtol``: the barrier holds ψ at its floor and the view is realized as
+        below BALANCE_HAT_RTOL (1e-4): the barrier holds ψ at its floor and the view is realized as
         closely as ρ allows; 0: off. With both this and the stall stop off the flow keeps
         descending ψ̂ after ψ has settled, drifting along ψ's family of minimizers, until
         max_travel, max_iter or ψ̂'s minimizer (see the module notes).

@@ -446,7 +446,7 @@ def test_default_stops_wait_for_the_barrier_on_binding_instances():
     th = free.extra["trace_psi_hat"]
     res = realize_flow(spec)
     assert "balanced" in res.extra["stop"] and res.iterations < free.iterations / 2
-    assert free.psi_hat - 1e-15 <= res.psi_hat <= (1 + 1e-3) * free.psi_hat
+    assert free.psi_hat - 1e-15 <= res.psi_hat <= (1 + 3e-3) * free.psi_hat
     assert res.psi <= 1.01 * free.psi
     assert th[0] - res.psi_hat >= 0.999 * (th[0] - free.psi_hat)
 
