@@ -138,10 +138,11 @@ BALANCE_TOL = 5e-2
 BALANCE_PULL = 0.5
 #: ... with ψ̂ falling at a relative rate below BALANCE_HAT_RTOL per unit of flow time, and only after
 #: this many accepted steps in a row satisfied all three (a transient passes through; a slow escape
-#: from a binding field of view still lowers ψ̂). 1e-4: on 80 random instances (notebook 02's kinds)
-#: the stops come after a median of 69 (easy) / ~1700 (binding) steps, at most 0.26 m of camera path
-#: on the easy ones (1e-5: up to 2.3 m); on 300 adversarial binding instances 8 % stop with ψ more
-#: than twice what the flow reaches later (1e-5: 1 %, 1e-3: 22 %)
+#: from a binding field of view still lowers ψ̂). 1e-4: on 40 easy + 40 binding random instances
+#: (notebook 02's kinds) the stops come after a median of 69 / ~1700 steps, at most 0.26 m of camera
+#: path on those easy ones (1e-5: up to 2.3 m; notebook 02's 100 easy instances still have one that
+#: drifts 2.35 m); on 300 adversarial binding instances 8 % stop with ψ more than twice what the
+#: flow reaches later (1e-5: 1 %, 1e-3: 22 %)
 BALANCE_STEPS = 20
 BALANCE_HAT_RTOL = 1e-4
 #: default local error per step of the flow's integration (m; :func:`_build_pieces`, step 4b)

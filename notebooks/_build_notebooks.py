@@ -162,8 +162,8 @@ print(f"barrier vs NLP pose: {100 * np.linalg.norm(b.position - q.position):.2f}
     md(r"""
 On this instance every target is more than a metre inside the view, so the field of view does not
 constrain the realization and both methods find a pose that realizes the view. The frusta in (a)
-practically coincide: the step is a centimetre of motion and a fraction of a degree of turn. The
-two methods still land on slightly different poses of ψ's family of minimizers (any `R` with
+practically coincide: the barrier flow moves the camera 4 cm and turns it about a degree, the NLP
+1.4 cm and 0.3° (the two poses are ~4 cm and ~1° apart). The two methods land on slightly different poses of ψ's family of minimizers (any `R` with
 `r = x̂_o − R p_o` has ψ = 0): the NLP's small motion term picks the one nearest to the start, the
 barrier flow the one its descent reaches.
 """),
@@ -197,16 +197,18 @@ How to read the table:
 * **ψ.** The NLP drives ψ to rounding level (its motion term, weight 1e-6, leaves ~1e-16 m²). The
   barrier flow stops at a floor set by ρ: where its gradient in `r` vanishes, the barrier's push
   balances ψ's pull, so ψ settles near `((ρ/2n)|Σᵢ aᵢ|)²` — √ψ ≈ 0.7 mm here. The default
-  *balance* stop ends the flow there: once the flow changes ψ at less than 1 % of the rate ψ alone
-  would, the view is realized as closely as the barrier allows. Both are far below what one pixel
-  means at this range, so for the next observation the two poses are equivalent.
+  *balance* stop ends the flow there: it counts an accepted step only where the flow changes ψ at
+  less than 5 % of the rate ψ alone would, ψ̂'s translational gradient is at most half of ψ's (the
+  barrier holds ψ) and ψ̂ falls at a relative rate below 1e-4 per unit of flow time, and after 20
+  such steps in a row the view is realized as closely as the barrier allows. Both are far below
+  what one pixel means at this range, so for the next observation the two poses are equivalent.
 * **ψ̂.** Nearly all of ψ̂ is the barrier term (ρ/n)Σ1/φ; it is about the same at both poses.
-* **Effort.** The flow takes about fifty cheap compiled steps (linearly implicit Euler steps with
-  local error control, well under a microsecond each), the NLP a handful of Ipopt iterations that
+* **Effort.** The flow takes about seventy cheap compiled steps (linearly implicit Euler steps with
+  local error control, under a microsecond each; the last 20 are the balance stop's window), and
+  its path is about 5 cm long. The NLP takes a handful of Ipopt iterations that
   each cost more. Neither time includes the one-off build of the barrier's compiled functions on
   the first call in a process (reported separately in `extra["build_seconds"]`); the barrier's
-  time here is that first call's, and repeated calls on this instance take a few hundredths of a
-  millisecond.
+  time here is that first call's, and repeated calls on this instance take about 0.06 ms.
 
 Notebook 02 repeats this comparison over many random instances, including ones where the field of
 view binds and the two methods part ways.
@@ -223,8 +225,10 @@ The world-frame realization can be computed two ways:
 
 * the paper's **barrier gradient flow** (19)–(20): descend ψ̂ = ψ + (ρ/n) Σᵢⱼ 1/φᵢⱼ on R³ × SO(3),
   integrated by linearly implicit Euler steps with local error control, stopped when the barrier
-  balances ψ's pull (the package's default *balance* rule: the flow changes ψ at less than 1 % of
-  the rate ψ alone would), with ρ = 1e-2 as in the paper;
+  balances ψ's pull (the package's default *balance* rule: for 20 accepted steps in a row the flow
+  has changed ψ at less than 5 % of the rate ψ alone would, ψ̂'s translational gradient has been at
+  most half of ψ's and ψ̂ has fallen at a relative rate below 1e-4 per unit of flow time), with
+  ρ = 1e-2 as in the paper;
 * an **Ipopt NLP**: minimize ψ with the field of view (14) as hard constraints (plus a 1e-6 motion
   term that picks the nearest of ψ's minimizers). It is a local method.
 
@@ -317,25 +321,30 @@ What the distributions show:
 
 * **Easy instances.** Both methods realize the view. The NLP reaches ψ at rounding level; the
   barrier flow stops at its floor, which scales with ρ² (about 1e-7–1e-5 m², i.e. a fraction of a
-  millimetre to a few millimetres — see notebook 01 for why). Margins are the same to the
-  centimetre: the field of view does not bind.
+  millimetre to a few millimetres — see notebook 01 for why) after about seventy steps (60–165).
+  The field of view does not bind: both keep a metre or more of slack, and the margins agree to a
+  few centimetres except where the flow has drifted far (see *Motion*).
 * **Binding instances.** The two methods answer different questions. The NLP puts one or more
   targets exactly on the edge of the view (margin ~1e-10 m, Ipopt's tolerance) and gets as close
   to the view as the constraints allow. With the paper's ρ = 1e-2 the barrier term dominates ψ̂ at
   this scale: descending ψ̂ pushes the targets *inward*, which moves the objective *away* from its
   desired view. ψ rises, and the default balance rule stops the flow once the barrier holds it
-  there, after a few hundred steps — look at the column "ψ above its start value": typically the
+  there, after one to a few thousand steps (median ~1800, from ~360; 10 of the 100 reach the
+  flow's 20,000-step cap first) — look at the column "ψ above its start value": typically the
   barrier pose realizes the view *worse* than not moving at all. Nothing guarantees the NLP against
   that either: Ipopt's interior-point iterates do not descend monotonically from a feasible start,
   and it can return a distant local minimizer (the same column counts the cases; none here).
 * **Motion.** Neither method in `solve` has a limit on how far the camera moves (the travel budget
-  bounds the relative step only). The barrier flow creeps; the NLP goes wherever its local
-  minimizer is, and on a binding instance that can be metres away and tens of degrees of turn
+  bounds the relative step only). The barrier flow mostly creeps (a few centimetres), but it also
+  drifts along ψ's family of minimizers until the balance stop, and on a few instances (here two
+  binding ones and one easy one, which ends 2.35 m away: the 235 cm between the two methods above)
+  it ends a metre or more from the start; the NLP goes wherever its local minimizer is, and on a binding instance that can be metres away and tens of degrees of turn
   when that lets it put the objective exactly at the view (see the last lines above). The
   simulation (notebook 03) clips the motion to the travel limit.
-* **Effort.** The flow's steps are compiled and cost well under a microsecond each, so the ~50
-  steps of an easy instance and even the few hundred of a binding one are cheaper than the NLP's
-  few Ipopt iterations (milliseconds per solve, most of it Ipopt's overhead). Iteration counts are
+* **Effort.** The flow's steps are compiled and cost about a microsecond or less each, so the ~70
+  steps of an easy instance (~0.1 ms) and even the one to a few thousand of a binding one (~1 ms
+  median, ~9 ms at the step cap) are cheaper than the NLP's few Ipopt iterations (milliseconds per solve,
+  most of it Ipopt's overhead; median ~4 ms easy, ~10 ms binding). Iteration counts are
   not comparable between the two methods; time is.
 """),
     md(r"""
@@ -363,13 +372,13 @@ for label, res, nlp_psi in items:
 """),
     md(r"""
 On the easy instance ψ falls by orders of magnitude in a few dozen steps while ψ̂ barely moves
-(ψ̂ is mostly barrier) until ψ reaches its floor; there the balance rule stops the flow. On the
-binding instance ψ *rises* from the first steps while ψ̂ falls and the smallest slack grows: the
-barrier wins. The balance rule stops the flow once ψ changes at under 1 % of the rate ψ alone
-would give — a few hundred steps in, part of the way from the start to the minimizer of ψ̂. Run
-on, ψ and the smallest slack overshoot and fall back a little while ψ̂ levels off over several
-hundred steps, and the `psi_tol` stop comes thousands of steps later at nearly the same ψ and
-margin as the default stop (compare the lines above). Either way the barrier's pose keeps
+(ψ̂ is mostly barrier) until ψ reaches its floor; there the balance rule counts its 20 steps and
+stops the flow, 70 steps in. On the binding instance ψ *rises* from the first steps while ψ̂ falls
+and the smallest slack grows: the barrier wins. ψ and the smallest slack overshoot (peaking a few
+hundred steps in) and fall back a little while ψ̂ levels off; the balance rule lets this
+transient pass and stops the flow only once ψ̂ has nearly settled, about 2,000 steps in. Run on,
+the `psi_tol` stop comes about 6,400 steps later (8,500) at nearly the same ψ and margin as the
+default stop (compare the lines above). Either way the barrier's pose keeps
 centimetres of slack where the NLP uses all of it.
 """),
     md(r"""
@@ -416,10 +425,12 @@ What the sweep shows (medians; single instances scatter around them):
   ψ's stiff modes (its Jacobian is ψ's); near an active edge the barrier gets stiffer as ρ
   shrinks, and the error control keeps the steps small there. In time this is still cheap
   (compiled steps, milliseconds to tens of milliseconds per solve).
-* **The default stop lags.** The balance rule stops the flow after one to a few hundred steps,
-  long before stationarity. At ρ = 1e-2 it even stops *closer* to the NLP's answer than the
-  stationary flow (it stops before the barrier has pushed all the way); at small ρ it falls
-  behind: its pose stays centimetres from the NLP's while the stationary one keeps approaching.
+* **The default stop.** The balance rule stops the flow after one to several thousand steps
+  (median ~1,600 at ρ = 1e-2, ~6,500 at 1e-4), well before stationarity; a few runs reach the
+  default 20,000-step cap first (2 of 20 at ρ = 1e-2 to 1e-4), at ρ = 1e-5 most of them (13 of
+  20). Its pose tracks the stationary one: at ρ = 1e-2 it is even slightly *closer* to the NLP's
+  answer (it stops before the barrier has pushed all the way), at small ρ it falls a little behind
+  (by a millimetre or two at ρ = 1e-5).
 * **Basins.** The NLP is local, and so is the flow. Run to stationarity without a travel limit, the
   flow can wander far along ψ's family of minimizers; where the basin check fails (grey lines), it
   ends near a different local minimizer than the cold NLP, and where ψ_barrier < ψ_nlp (open
@@ -469,7 +480,7 @@ nearby, the barrier's trades view accuracy for slack, and neither is the global 
   scale; the flow is cheaper per solve, the NLP exact.
 * Where it binds, the paper's ρ = 1e-2 makes the barrier keep centimetres of slack at the price
   of the view: ψ typically ends above its starting value, and the default balance stop ends the
-  flow after a few hundred steps.
+  flow after one to a few thousand steps (some runs reach the 20,000-step cap first).
 * Shrinking ρ closes the gap only like √ρ, at a growing cost in steps.
 * Both methods are local; on binding instances a multi-start search often finds better poses
   than either.
