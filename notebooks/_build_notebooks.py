@@ -398,7 +398,7 @@ fig = viz.fig_rho_sweep(sweeps, OUT / "rho_sweep.png")
 display(fig)
 rows = []
 for k, rho in enumerate(RHOS):
-    col = lambda key: np.median([s[key][k] for s in sweeps])  # noqa: E731
+    col = lambda key, k=k: np.median([s[key][k] for s in sweeps])  # noqa: E731
     capped = sum(s["stationary_status"][k] == "max_iter" for s in sweeps)
     rows.append([f"{rho:g}", f"{col('stationary_dpsi'):.2e}", f"{100 * col('stationary_distance'):.2f}",
                  f"{100 * col('stationary_margin'):.2f}", f"{col('stationary_iterations'):.0f}", capped,
@@ -682,7 +682,7 @@ rows = []
 for o, d in arrays_a.items():
     e = d["error"][:, w:, :].mean(axis=(0, 1))
     tr = d["trace"][:, w:, :].mean(axis=(0, 1))
-    rows.append([o] + [f"{100 * v:.2f} cm / {1e4 * t:.1f} cm²" for v, t in zip(e, tr)])
+    rows.append([o] + [f"{100 * v:.2f} cm / {1e4 * t:.1f} cm²" for v, t in zip(e, tr, strict=True)])
 display(Markdown(viz.markdown_table(
     ["objective"] + [f"target {i}" + (" (outlier)" if i == scn_a.n - 1 else "") for i in range(scn_a.n)], rows)))
 print("per target after the warm-up: mean error / mean trace of the updated covariance, averaged over runs and frames")
