@@ -293,6 +293,12 @@ def build_nlp(camera: StereoCamera, n: int) -> RealizationNLP:
         return prob
 
 
+#: the guard of :func:`realize_nlp` re-solves when Ipopt's ψ exceeds the start's by more than this
+#: (m², (10 µm)²): far above Ipopt's accuracy on ψ (~1e-13 m² at tol 1e-10) — with 1e-14 the loop,
+#: whose start often has ψ = 0 (holding the objective while the margin is restored), re-solved
+#: about half its frames for nothing — and far below the poor local answers it is for (ψ metres²)
+GUARD_ABS_PSI = 1e-10
+
 _DEFAULT_KEYS: dict = {}
 
 
@@ -444,7 +450,7 @@ def realize_nlp(
     ``‖r - r0‖² <= max_travel²``; the rotation is free, as in the flow) — what the hybrid loop uses
     so that the NLP's pose is reachable within one frame. None: no limit.
 
-    Guard: the start pose is feasible, so a solution with a larger ψ than the start's is a poor
+    Guard: when the start pose is feasible, a solution with a larger ψ than the start's is a poor
     local answer (seen with ``mu_strategy = adaptive`` on binding instances, after a long excursion).
     Then the NLP is solved once more cold from the current pose with ``mu_strategy = monotone`` and
     the better valid answer is returned (``extra["retried"] = True``; ``iterations`` and ``seconds``
@@ -455,13 +461,16 @@ def realize_nlp(
     """
     prob = build_nlp(spec.camera, spec.n)
     psi_start, _, slack0, _, _ = prob.report(spec, spec.position, spec.rotation)
+    start_feasible = bool(slack0.min() >= spec.margin)
     if not slack0.min() > spec.margin + 1e-12:  # at or near the margin: the check that names the target
         spec.check_start()
     if max_travel is not None and not (np.isfinite(max_travel) and max_travel >= 0):
         raise InputError(f"max_travel must be a finite number >= 0 m, got {max_travel}")
     psi_start = float(psi_start)  # ψ (13) at the start
     res = _solve_once(spec, warm, motion_weight, ipopt_options, tol, max_travel)
-    if res.success and res.psi > psi_start * (1 + 1e-9) + 1e-14:
+    # (the guard's premise needs a feasible start; a caller that lets an infeasible start through, as
+    # the hybrid loop does while it restores the margin, gets an answer whose ψ must exceed the start's)
+    if start_feasible and res.success and res.psi > psi_start * (1 + 1e-9) + GUARD_ABS_PSI:
         opts = dict(ipopt_options or {})
         opts["mu_strategy"] = "monotone"
         opts.pop("ipopt.mu_strategy", None)

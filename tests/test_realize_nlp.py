@@ -286,3 +286,24 @@ def test_compiled_pose_report_matches_numpy(rng):
         np.testing.assert_allclose(slack, CAM.fov_slacks(spec.relative_targets(r, R)).min(axis=1), rtol=0, atol=1e-14)
         assert ortho == pytest.approx(np.abs(R.T @ R - np.eye(3)).max(), rel=1e-9, abs=1e-16)
         assert det == pytest.approx(np.linalg.det(R), rel=1e-13)
+
+
+def test_guard_needs_a_feasible_start():
+    """From a start that violates the safety margin (the hybrid loop's "restore the margin first",
+    through a spec that lets such a start in) the answer's ψ must exceed the start's ψ = 0: the
+    guard does not re-solve, and the margin is restored."""
+    from mnbv_opt.simulation import _RestoreMarginSpec
+
+    r0 = np.array([0.0, -3.0, 0.0])
+    R0 = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # looking along +y
+    P = np.array([[0.55, 0.0, 2.0], [0.0, 0.0, 2.0], [-0.3, 0.2, 2.5]])  # the objective near the edge
+    X = P @ R0.T + r0
+    base = RealizationSpec(CAM, r0, R0, X, X[0], P[0])  # the view: hold the objective (ψ = 0)
+    slack = CAM.fov_slacks(P).min(axis=1)
+    # above the objective's slack: the start violates it, and holding the objective there cannot
+    # restore it, so ψ must grow
+    margin = 0.5 * (slack[0] + slack.max())
+    spec = _RestoreMarginSpec(CAM, r0, R0, X, X[0], P[0], rho=base.rho, gain=base.gain, margin=margin)
+    res = realize_nlp(spec)
+    assert res.success and not res.extra["retried"]
+    assert res.psi > 0 and res.min_fov_margin >= margin - 1e-9
