@@ -188,12 +188,13 @@ def _run_compiler(cmd: list[str]) -> None:
 
 class Buffered:
     """Zero-copy calls of a Function through ``Function.buffer()``: inputs and outputs are numpy
-    arrays owned by this object (``args[i]``, ``res[i]``, flat, column-major for matrices); fill the
-    inputs in place and call :meth:`__call__` (about 1 µs of overhead instead of ~15 µs)."""
+    arrays owned by this object (``args[i]``, ``res[i]``, flat, column-major for matrices; the inputs
+    start at the Function's defaults, 0 for most, e.g. ±inf bounds for an nlpsol); fill the inputs in
+    place and call :meth:`__call__` (about 1 µs of overhead instead of ~15 µs)."""
 
     def __init__(self, F: ca.Function):
         self.F = F
-        self.args = [np.zeros(F.nnz_in(i)) for i in range(F.n_in())]
+        self.args = [np.full(F.nnz_in(i), float(F.default_in(i))) for i in range(F.n_in())]
         self.res = [np.zeros(F.nnz_out(i)) for i in range(F.n_out())]
         self._buf, self._trig = F.buffer()
         for i, a in enumerate(self.args):
@@ -204,3 +205,7 @@ class Buffered:
     def __call__(self):
         self._trig()
         return self.res
+
+    def stats(self) -> dict:
+        """The Function's statistics of the last buffered call (e.g. an nlpsol's return status)."""
+        return self._buf.stats()

@@ -73,6 +73,7 @@ import casadi as ca
 import numpy as np
 
 from mnbv_opt.camera import StereoCamera
+from mnbv_opt.compiled import Buffered
 from mnbv_opt.errors import InputError
 from mnbv_opt.realization import Realization, RealizationSpec, evaluate
 from mnbv_opt.symbolic import exp_so3, sx_fov_linear, sx_psi, sx_relative
@@ -182,7 +183,7 @@ class RealizationNLP:
         buffers: copy what you keep)."""
         B = self._report
         if B is None:
-            from mnbv_opt.compiled import Buffered, compiled
+            from mnbv_opt.compiled import compiled
             from mnbv_opt.symbolic import pose_report_graph
 
             B = self._report = Buffered(compiled(pose_report_graph(self.camera, self.n)))
@@ -206,31 +207,16 @@ class RealizationNLP:
         return B
 
 
-class _BufferedSolver:
+class _BufferedSolver(Buffered):
     """An nlpsol Function called through ``Function.buffer()`` (about 0.3 ms less per call than the
-    dict call here): ``ins[name]`` / ``outs[name]`` are numpy arrays owned by this object (the
-    inputs start at the solver's defaults, e.g. ±inf variable bounds); ``stats()`` those of the
-    last call. Not re-entrant (callers hold the NLP cache's lock or one thread per process)."""
+    dict call here), its inputs and outputs also by name: ``ins[name]`` / ``outs[name]`` (the inputs
+    start at the solver's defaults, e.g. ±inf variable bounds); ``stats()`` those of the last call.
+    Not re-entrant (callers hold the NLP cache's lock or one thread per process)."""
 
     def __init__(self, S: ca.Function):
-        self.S = S
-        self._buf, self._trig = S.buffer()
-        self.ins = {}
-        for i, name in enumerate(S.name_in()):
-            a = np.full(S.nnz_in(i), float(S.default_in(i)))
-            self._buf.set_arg(i, memoryview(a))
-            self.ins[name] = a
-        self.outs = {}
-        for i, name in enumerate(S.name_out()):
-            a = np.zeros(S.nnz_out(i))
-            self._buf.set_res(i, memoryview(a))
-            self.outs[name] = a
-
-    def __call__(self) -> None:
-        self._trig()
-
-    def stats(self) -> dict:
-        return self._buf.stats()
+        super().__init__(S)
+        self.ins = dict(zip(S.name_in(), self.args, strict=True))
+        self.outs = dict(zip(S.name_out(), self.res, strict=True))
 
 
 _CACHE: dict = {}
