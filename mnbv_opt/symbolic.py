@@ -61,18 +61,23 @@ def sx_fused(A, S):
     return A - ca.mtimes([A, ca.inv(A + S), A])
 
 
-def sx_max_eig_sym3(X):
+def sx_max_eig_sym3(X, safe: bool = False):
     """Largest eigenvalue of a symmetric 3x3 SX matrix (trigonometric closed form).
 
     Smooth where the largest eigenvalue is simple; its derivative is unbounded where it is repeated.
+    ``safe``: also defined for a multiple of the identity (where the closed form divides by zero):
+    the mean of the diagonal there.
     """
     q = ca.trace(X) / 3
     p1 = X[0, 1] ** 2 + X[0, 2] ** 2 + X[1, 2] ** 2
     p2 = (X[0, 0] - q) ** 2 + (X[1, 1] - q) ** 2 + (X[2, 2] - q) ** 2 + 2 * p1
     pp = ca.sqrt(p2 / 6)
-    B = (X - q * ca.SX.eye(3)) / pp
+    iso = p2 <= 0 if safe else None
+    pp_d = ca.if_else(iso, 1.0, pp) if safe else pp
+    B = (X - q * ca.SX.eye(3)) / pp_d
     r = ca.fmin(ca.fmax(ca.det(B) / 2, -1), 1)
-    return q + 2 * pp * ca.cos(ca.acos(r) / 3)
+    lam = q + 2 * pp * ca.cos(ca.acos(r) / 3)
+    return ca.if_else(iso, q, lam) if safe else lam
 
 
 def sx_criterion(X, criterion: str):
@@ -243,16 +248,6 @@ def observe_graph(cam: StereoCamera, n: int) -> ca.Function:
     return _mapped_over_targets(f"observe_{int(n)}", kernel, n, 2)
 
 
-def sx_max_eig_sym3_safe(X):
-    """:func:`sx_max_eig_sym3`, and the mean of the diagonal for a multiple of the identity (where
-    the closed form divides by zero)."""
-    q = ca.trace(X) / 3
-    p1 = X[0, 1] ** 2 + X[0, 2] ** 2 + X[1, 2] ** 2
-    p2 = (X[0, 0] - q) ** 2 + (X[1, 1] - q) ** 2 + (X[2, 2] - q) ** 2 + 2 * p1
-    iso = p2 <= 0
-    return ca.if_else(iso, q, sx_max_eig_sym3(ca.if_else(iso, ca.DM.eye(3) + ca.diag(ca.DM([1, 0, 0])), X)))
-
-
 @lru_cache(maxsize=64)
 def guard_graph(cam: StereoCamera, n: int) -> ca.Function:
     """``guard_n(r, R, X (3 x n), C (9 x n)) -> (slack (1 x n), lam (1 x n))``: for predicted
@@ -264,7 +259,7 @@ def guard_graph(cam: StereoCamera, n: int) -> ca.Function:
     w, b, f = cam.width, cam.baseline, cam.focal
     slack = ca.fmin(ca.fmin((w * q[2] - b * f) / (2 * f) - ca.fabs(q[0]), w * q[2] / (2 * f) - ca.fabs(q[1])),
                     q[2] - b * f / w)
-    lam = sx_max_eig_sym3_safe(ca.reshape(Cv, 3, 3))
+    lam = sx_max_eig_sym3(ca.reshape(Cv, 3, 3), safe=True)
     kernel = ca.Function("guard_kernel", [r, R, x, Cv], [slack, lam], ["r", "R", "X", "C"], ["slack", "lam"])
     return _mapped_over_targets(f"guard_{int(n)}", kernel, n, 2)
 
