@@ -510,7 +510,13 @@ def _runner(cam: StereoCamera, n: int, chunk: int, native: bool, masked: bool = 
 
 
 # ---------------------------------------------------------------------------------- the flow
-def flow_consts(*, grad_tol=1e-10, psi_tol=1e-14, max_iter=20000, view_tol=0.0, stall_rtol=STALL_RTOL,
+#: default stops of :func:`realize_flow` (and :func:`flow_consts`): gradient norm, decrease of ψ̂, steps
+GRAD_TOL = 1e-10
+PSI_TOL = 1e-14
+MAX_ITER = 20000
+
+
+def flow_consts(*, grad_tol=GRAD_TOL, psi_tol=PSI_TOL, max_iter=MAX_ITER, view_tol=0.0, stall_rtol=STALL_RTOL,
                 stall_steps=STALL_STEPS, stall_hat_rtol=STALL_HAT_RTOL, balance_tol=BALANCE_TOL,
                 step_tol=STEP_TOL) -> tuple:
     """The flow's scalar options (the keywords of :func:`realize_flow`, same defaults) as the tuple
@@ -523,9 +529,9 @@ def realize_flow(
     spec: RealizationSpec,
     *,
     max_travel: float | None = None,
-    max_iter: int = 20000,
-    grad_tol: float = 1e-10,
-    psi_tol: float = 1e-14,
+    max_iter: int = MAX_ITER,
+    grad_tol: float = GRAD_TOL,
+    psi_tol: float = PSI_TOL,
     record: bool = False,
     view_tol: float = 0.0,
     stall_steps: int = STALL_STEPS,
