@@ -104,6 +104,21 @@ def rotation_angle(R0, R1) -> float:
     return float(np.arccos(min(1.0, max(-1.0, c))))
 
 
+def limit_rotation(R0, R1, max_angle: float) -> np.ndarray:
+    """``R1`` if its rotation from ``R0`` is at most ``max_angle`` (rad), else the rotation that
+    far along the geodesic from ``R0`` toward ``R1``: ``R0 Exp(t w)`` with ``w = Log(R0ᵀ R1)`` and
+    ``t = max_angle / |w|`` (the per-frame angular limit of the planners; ``inf`` leaves R1)."""
+    R0 = np.asarray(R0, float)
+    R1 = np.asarray(R1, float)
+    if not max_angle < math.inf:
+        return R1
+    w = log_so3(R0.T @ R1)
+    th = float(np.linalg.norm(w))
+    if th <= max_angle:
+        return R1
+    return R0 @ exp_so3(w * (max(max_angle, 0.0) / th))
+
+
 #: look_at: a view direction within this angle of ``up`` (degrees) leaves the roll undefined
 #: (``|ẑ · up| >= cos`` of it, i.e. 0.999)
 UP_PARALLEL_DEG = math.degrees(math.acos(0.999))

@@ -87,3 +87,21 @@ def test_wider_camera_sees_more():
     wide = StereoCamera(baseline=0.1, width=1024, fov_deg=100.0)
     P = np.array([[1.5, 0.0, 2.0]])
     assert g.fov_slack_min(CAM, P)[0] < 0 < g.fov_slack_min(wide, P)[0]
+
+
+def test_limit_rotation_moves_along_the_geodesic_by_the_limit():
+    from mnbv_opt.geometry import exp_so3, limit_rotation, rotation_angle
+
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        R0 = exp_so3(rng.normal(size=3))
+        w = rng.normal(size=3)
+        w *= rng.uniform(0.1, 3.0) / np.linalg.norm(w)
+        R1 = R0 @ exp_so3(w)
+        cap = 0.05
+        R = limit_rotation(R0, R1, cap)
+        assert rotation_angle(R0, R) == pytest.approx(cap, abs=1e-12)
+        np.testing.assert_allclose(R, R0 @ exp_so3(w * cap / np.linalg.norm(w)), atol=1e-12)
+        assert np.abs(R.T @ R - np.eye(3)).max() < 1e-12 and np.linalg.det(R) == pytest.approx(1.0, abs=1e-12)
+        assert limit_rotation(R0, R1, np.inf) is R1 or np.array_equal(limit_rotation(R0, R1, np.inf), R1)
+        np.testing.assert_array_equal(limit_rotation(R0, R1, 4.0), R1)  # within the limit: unchanged

@@ -4,8 +4,10 @@ Registered planners (``[planner] kind = ...`` in files, ``--planner`` on the com
 
 - ``"mnbv"`` — :class:`~mnbv_opt.planners.mnbv.MNBVPlanner`, the paper's method: objective →
   relative next best view → realization by the barrier flow or the Ipopt NLP;
-- ``"static"`` — :class:`~mnbv_opt.planners.static.StaticPlanner`, a baseline: the camera keeps its
-  start position and only turns toward the targets' predicted centroid.
+- baselines that move by a rule and look at the kept targets' predicted centroid
+  (:mod:`mnbv_opt.planners.looking`): ``"static"`` (keeps its start position and only turns),
+  ``"orbit"`` (circles the centroid at the start range), ``"approach"`` (closes in as far as the
+  margin allows), ``"random"`` (a seeded random move of the full travel).
 
 To add one: a new file here with a :class:`~mnbv_opt.planners.base.Planner` subclass decorated with
 :func:`~mnbv_opt.planners.base.register`, and its module imported below.
@@ -23,7 +25,11 @@ from mnbv_opt.planners.base import (
     register,
 )
 from mnbv_opt.planners.mnbv import MNBVOptions, MNBVPlanner
+from mnbv_opt.planners.approach import ApproachOptions, ApproachPlanner
+from mnbv_opt.planners.orbit import OrbitOptions, OrbitPlanner
+from mnbv_opt.planners.random_walk import RandomOptions, RandomPlanner
 from mnbv_opt.planners.static import StaticOptions, StaticPlanner
 
 __all__ = ["Frame", "Plan", "Planner", "PLANNERS", "PLAN_STATUSES", "FRAME_ENDS", "register", "planner_class",
-           "make_planner", "MNBVPlanner", "MNBVOptions", "StaticPlanner", "StaticOptions"]
+           "make_planner", "MNBVPlanner", "MNBVOptions", "StaticPlanner", "StaticOptions",
+           "OrbitPlanner", "OrbitOptions", "ApproachPlanner", "ApproachOptions", "RandomPlanner", "RandomOptions"]

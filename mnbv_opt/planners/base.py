@@ -49,6 +49,7 @@ PLAN_STATUSES = (
     "nbv_failed",  # no next best view (objective behind the camera, ...): the pose is kept
     "no_target_in_view",  # set by the loop: no predicted target in the current view, nothing planned
     "last_frame",  # set by the loop: the last frame plans nothing
+    "turn_limit",  # the motion stopped at the frame's rotation limit (appended: saved runs keep their codes)
 )
 STATUS_CODE = {s: i for i, s in enumerate(PLAN_STATUSES)}
 #: the statuses that mean "no new pose": the camera kept its pose (counted as failures in summaries)
@@ -67,6 +68,7 @@ FRAME_ENDS = (
     "nbv_failed",  # the pose is kept
     "no_target_in_view",  # set by the loop
     "last_frame",  # set by the loop
+    "turn_limit",  # the frame's rotation was used up (appended: saved runs keep their codes)
 )
 FRAME_END_CODE = {s: i for i, s in enumerate(FRAME_ENDS)}
 #: the frame end of a plan that gives none: its status's word, "converged" read as "view_reached"
@@ -95,6 +97,9 @@ class Frame:
         The filters' motion model (Φ, W per frame), for planners that look further ahead.
     max_travel : float
         How far the camera may move before the next frame (camera speed / frame rate).
+    max_turn : float
+        How far the camera may turn before the next frame (rad; angular speed / frame rate; ``inf``
+        without a limit): the angle of ``R_kᵀ R_{k+1}`` may not exceed it.
     margin : float
         The safety margin (m) every kept target's signed field-of-view slack (14) should exceed
         at the planned pose (:func:`mnbv_opt.sim.loop.safety_margin`).
@@ -120,6 +125,7 @@ class Frame:
     slack: np.ndarray
     keep: np.ndarray
     all_in_view: bool
+    max_turn: float = float("inf")
 
     @property
     def positions(self) -> np.ndarray:
@@ -205,6 +211,12 @@ class Planner(ABC):
         self.options = self.Options() if options is None else options
         if not isinstance(self.options, self.Options):
             raise InputError(f"planner {self.name!r} takes {self.Options.__name__}, got {type(self.options).__name__}")
+
+    def reset(self, seed: np.random.SeedSequence) -> None:
+        """Called by the loop once per run before the first frame, with the run's own seed for the
+        planner (independent of the start's, the same for a run of any planner: common random
+        numbers). A planner that draws random numbers builds its generator from it; the default
+        does nothing."""
 
     @abstractmethod
     def plan(self, frame: Frame) -> Plan:

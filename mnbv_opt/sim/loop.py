@@ -31,10 +31,16 @@ The camera's start: a uniformly random point of the scenario's start sphere, ori
 targets' centroid (:func:`~mnbv_opt.geometry.look_at_rotation`); a start that does not see every
 target with ``start.min_slack`` to spare is resampled (the number of tries is recorded).
 
-Randomness: only the start (the observations are deterministic roundings). Run ``i`` draws it from
-``np.random.SeedSequence(seed, spawn_key=(i,))`` — the i-th child of ``SeedSequence(seed).spawn`` —
-so results do not depend on how runs are spread over workers, and every planner and objective sees
-the same starts (common random numbers).
+Randomness: the start (the observations are deterministic roundings) and, for a planner that draws
+random numbers, its own stream. Run ``i`` draws the start from ``np.random.SeedSequence(seed,
+spawn_key=(i,))`` — the i-th child of ``SeedSequence(seed).spawn`` — and hands the planner
+``SeedSequence(seed, spawn_key=(i, 1))`` (:meth:`~mnbv_opt.planners.base.Planner.reset`), so results
+do not depend on how runs are spread over workers, and every planner and objective sees the same
+truths, starts and pixel roundings (common random numbers).
+
+Motion limits: the plan's pose may be at most ``max_travel = speed / fps`` from the current one and
+turn at most ``max_turn = angular_speed / fps`` (none by default); the run records the travel and
+the rotation of every frame, so a planner that exceeds them shows it.
 """
 
 from __future__ import annotations
@@ -56,6 +62,8 @@ from mnbv_opt.sim.scenarios import Scenario
 #: planner's choice of a view (its ``view_seconds``) and the rest of the plan (the realization)
 STAGES = ("observe", "filter", "plan", "realize")
 _LAST, _NO_TARGET, _FAILED = (STATUS_CODE[s] for s in ("last_frame", "no_target_in_view", "realization_failed"))
+#: the planner's random stream of run i: ``SeedSequence(seed, spawn_key=(i, 1))`` (the start's is ``(i,)``)
+PLANNER_STREAM = 1
 _END_LAST, _END_NO_TARGET, _END_FAILED = (FRAME_END_CODE[s] for s in ("last_frame", "no_target_in_view",
                                                                        "realization_failed"))
 
@@ -155,11 +163,12 @@ def simulate_run(
     F, n = X.shape[0], X.shape[1]
     cam, model = scn.camera, scn.motion_model
     bank = filter_bank(model, n)
-    travel_limit = scn.max_travel
+    travel_limit, turn_limit = scn.max_travel, scn.max_turn
     pl = kind(cam, options) if isinstance(kind, type) else make_planner(kind, cam, options)
 
     t_run = time.perf_counter()
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(int(run),)))
+    pl.reset(np.random.SeedSequence(seed, spawn_key=(int(run), PLANNER_STREAM)))
     r, R, tries = sample_start(scn, rng, X[0])
 
     out = RunResult(
@@ -229,7 +238,7 @@ def simulate_run(
             lam = float(lam_all.max() if every else lam_all[keep].max())
             frame = Frame(k=k, camera=cam, position=r, rotation=R, predicted=filt, motion=model,
                           max_travel=travel_limit, margin=scn.safety_margin(lam), slack=slack_now, keep=keep,
-                          all_in_view=every)
+                          all_in_view=every, max_turn=turn_limit)
             try:
                 plan = pl.plan(frame)
             except (SolverError, ArithmeticError, np.linalg.LinAlgError):

@@ -5,7 +5,8 @@ A scenario file is TOML with a top-level ``[scenario]`` table (which tells the i
 wrong type or a bad value is a one-line :class:`~mnbv_opt.errors.InputError` naming file and key::
 
     [scenario]   name, description, fps, duration_s, warmup_s, runs, seed, objectives
-    [camera]     baseline (m), width (px), fov_deg, pixel_sigma (px), speed (m/s)
+    [camera]     baseline (m), width (px), fov_deg, pixel_sigma (px), speed (m/s),
+                 angular_speed (deg/s; optional, default none: the paper limits only the travel)
     [start]      center [3], radius (m), min_slack (m), max_tries
     [planner]    kind (a registered planner, default "mnbv"), margin_sigmas, margin_floor (m), and the
                  planner's own options: for "mnbv" criterion, rho, gain, nbv_tol, realization
@@ -122,6 +123,8 @@ class Scenario:
     #: the overrides applied to the file before it was read, ``((dotted key, value), ...)``
     #: (:func:`load_scenario`); part of a study's fingerprint and of its summary.json
     overrides: tuple = ()
+    #: the camera's angular speed limit (deg/s); inf: none (the paper's loop limits only the travel)
+    camera_angular_speed: float = math.inf
 
     @property
     def n(self) -> int:
@@ -154,6 +157,11 @@ class Scenario:
     def max_travel(self) -> float:
         """The camera's travel limit per frame, ``speed / fps`` (m)."""
         return self.camera_speed / self.fps
+
+    @property
+    def max_turn(self) -> float:
+        """The camera's rotation limit per frame, ``angular_speed / fps`` (rad; inf without a limit)."""
+        return math.radians(self.camera_angular_speed) / self.fps
 
     @property
     def motion_model(self) -> MotionModel:
@@ -329,6 +337,8 @@ def _scenario_from(path: Path, data: dict) -> Scenario:
     except InputError as e:
         raise InputError(f"{c.where}: {e}") from None
     speed = c.number("speed", positive=True)
+    angular_speed = c.number("angular_speed", None, positive=True)
+    angular_speed = math.inf if angular_speed is None else angular_speed
     c.done()
 
     st = top.table("start")
@@ -367,6 +377,7 @@ def _scenario_from(path: Path, data: dict) -> Scenario:
         source=str(path),
         camera=camera,
         camera_speed=speed,
+        camera_angular_speed=angular_speed,
         fps=fps,
         duration=duration,
         warmup=warmup,

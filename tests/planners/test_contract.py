@@ -2,7 +2,8 @@
 
 A returned pose is a rotation to 1e-10 (RᵀR = I, det R = 1); every target that must stay in view is
 inside the signed field of view (14) with the margin the method reports; the camera moves at most
-the travel limit; and the same inputs give the same answer (deterministic). A new planner is added
+the travel limit and turns at most the rotation limit; and the same inputs (and seed) give the same
+answer (deterministic). A new planner is added
 to this test by registering it: the parametrization reads the registry.
 """
 
@@ -11,7 +12,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from mnbv_opt.geometry import fov_slack_min
+from mnbv_opt.geometry import fov_slack_min, rotation_angle
 from mnbv_opt.io.instances import random_problem
 from mnbv_opt.model.relative import next_best_view
 from mnbv_opt.planners import PLAN_STATUSES, PLANNERS, make_planner
@@ -86,7 +87,7 @@ def test_planner_contract(kind, changes):
     cls = PLANNERS[kind]
     options = dataclasses.replace(cls.Options(), **changes) if changes else cls.Options()
     for frame in FRAMES:
-        a = make_planner(kind, frame.camera, options).plan(frame)
+        a = _planner(kind, frame, options).plan(frame)
         assert a.status in PLAN_STATUSES
         assert a.status not in FAILURE_STATUSES, a
         s_min = float(frame.slack[frame.keep].min())
@@ -94,10 +95,46 @@ def test_planner_contract(kind, changes):
         assert floor - 1e-15 <= a.margin <= frame.margin + 1e-15
         assert_pose(a.position, a.rotation, frame.camera, frame.positions[frame.keep], floor, frame.position,
                     frame.max_travel, strict=changes.get("realization") == "flow")
-        b = make_planner(kind, frame.camera, options).plan(frame)  # a fresh planner: no warm start
+        b = _planner(kind, frame, options).plan(frame)  # a fresh planner: no warm start
         np.testing.assert_array_equal(a.position, b.position)
         np.testing.assert_array_equal(a.rotation, b.rotation)
         assert a.status == b.status
+
+
+def _planner(kind, frame, options, seed=0):
+    pl = make_planner(kind, frame.camera, options)
+    pl.reset(np.random.SeedSequence(seed))
+    return pl
+
+
+#: a rotation limit that binds: 0.1 degree per frame (the looks at the start turn by more)
+TURN = np.radians(0.1)
+TURN_VARIANTS = [(kind, {}) for kind in sorted(PLANNERS) if kind != "mnbv"]
+
+
+@pytest.mark.parametrize("kind, changes", TURN_VARIANTS, ids=[k for k, _ in TURN_VARIANTS])
+def test_planner_turns_at_most_the_rotation_limit(kind, changes):
+    cls = PLANNERS[kind]
+    options = dataclasses.replace(cls.Options(), **changes) if changes else cls.Options()
+    turned = []
+    for frame in FRAMES:
+        f = dataclasses.replace(frame, max_turn=TURN)
+        a = _planner(kind, f, options).plan(f)
+        free = _planner(kind, frame, options).plan(frame)
+        turned.append(rotation_angle(frame.rotation, free.rotation))
+        assert rotation_angle(f.rotation, a.rotation) <= TURN + 1e-12
+        assert np.abs(a.rotation.T @ a.rotation - np.eye(3)).max() <= ROT_TOL
+    assert max(turned) > TURN  # the limit did bind somewhere
+
+
+@pytest.mark.parametrize("kind", sorted(PLANNERS))
+def test_a_planner_with_a_seed_is_reproducible(kind):
+    """The loop's reset seed fixes a planner's answer (a planner without randomness ignores it)."""
+    frame = FRAMES[0]
+    a = _planner(kind, frame, PLANNERS[kind].Options(), seed=3).plan(frame)
+    b = _planner(kind, frame, PLANNERS[kind].Options(), seed=3).plan(frame)
+    np.testing.assert_array_equal(a.position, b.position)
+    np.testing.assert_array_equal(a.rotation, b.rotation)
 
 
 def test_the_cli_reads_the_registry():

@@ -310,3 +310,15 @@ def test_bad_overrides_give_one_line_input_errors(override, match):
 def test_a_key_overridden_twice_is_refused():
     with pytest.raises(InputError, match="filter.q: given twice"):
         load_scenario("olympic_rings", ["filter.q=1", 'filter."q"=2'])
+
+
+def test_angular_speed_is_optional_and_checked():
+    import math
+
+    scn = load_scenario("olympic_rings")
+    assert scn.camera_angular_speed == math.inf and scn.max_turn == math.inf
+    capped = load_scenario("olympic_rings", {"camera.angular_speed": 60.0})
+    assert capped.max_turn == pytest.approx(math.radians(60.0) / capped.fps, rel=1e-15)
+    for bad in (0.0, -5.0, "fast"):
+        with pytest.raises(InputError, match="angular_speed"):
+            load_scenario("olympic_rings", {"camera.angular_speed": bad})

@@ -1,0 +1,65 @@
+"""A baseline planner: the camera flies toward the formation's predicted centroid until the closest
+range at which every target stays in view with the margin, then holds.
+
+Each frame the candidate positions lie on the line from the camera to the predicted centroid c,
+``r_k + s u`` with ``u = (c - r_k)/|c - r_k|`` and s from the full travel L toward c down to L away
+from it in ``2 · steps`` equal steps (nearest to c first); the first at which the camera, looking at
+c, keeps every kept target in view with the safety margin is taken
+(:mod:`mnbv_opt.planners.looking`). So the camera closes in at full speed while the formation fits,
+holds at the closest range that keeps the margin, and backs off when the formation spreads.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mnbv_opt.errors import InputError
+from mnbv_opt.planners.base import Frame, register
+from mnbv_opt.planners.looking import LookingPlanner
+
+
+@dataclass(frozen=True)
+class ApproachOptions:
+    """Options of the approach baseline.
+
+    Parameters
+    ----------
+    steps : int
+        The resolution of the line search: ``2 · steps + 1`` positions from L toward the centroid
+        to L away from it (default 10: 3.3 mm apart at the paper's 1 m/s and 30 fps, below the
+        5 mm margin floor).
+    """
+
+    steps: int = 10
+
+    def __post_init__(self):
+        if isinstance(self.steps, bool) or not isinstance(self.steps, int) or self.steps < 1:
+            raise InputError(f"steps must be a whole number >= 1, got {self.steps!r}")
+
+    @classmethod
+    def from_table(cls, t) -> ApproachOptions:
+        kw = {}
+        if t.has("steps"):
+            kw["steps"] = t.number("steps", positive=True, integer=True)
+        t.done()
+        return cls(**kw)
+
+
+@register
+class ApproachPlanner(LookingPlanner):
+    """The camera closes in on the predicted centroid as far as the margin allows."""
+
+    name = "approach"
+    Options = ApproachOptions
+
+    def proposals(self, frame: Frame, c: np.ndarray) -> np.ndarray:
+        r = frame.position
+        d = c - r
+        nd = float(np.linalg.norm(d))
+        if nd == 0:
+            return r[None, :]
+        s = np.linspace(frame.max_travel, -frame.max_travel, 2 * self.options.steps + 1)
+        s = np.minimum(s, 0.5 * nd)  # never past half the way to the centroid in one frame
+        return r + s[:, None] * (d / nd)
