@@ -13,6 +13,7 @@ To add one: a new file here with a :class:`~mnbv_opt.planners.base.Planner` subc
 :func:`~mnbv_opt.planners.base.register`, and its module imported below.
 """
 
+from mnbv_opt.planners.approach import ApproachOptions, ApproachPlanner
 from mnbv_opt.planners.base import (
     FRAME_ENDS,
     PLAN_STATUSES,
@@ -25,7 +26,6 @@ from mnbv_opt.planners.base import (
     register,
 )
 from mnbv_opt.planners.mnbv import MNBVOptions, MNBVPlanner
-from mnbv_opt.planners.approach import ApproachOptions, ApproachPlanner
 from mnbv_opt.planners.orbit import OrbitOptions, OrbitPlanner
 from mnbv_opt.planners.random_walk import RandomOptions, RandomPlanner
 from mnbv_opt.planners.static import StaticOptions, StaticPlanner

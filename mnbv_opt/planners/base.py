@@ -217,6 +217,7 @@ class Planner(ABC):
         planner (independent of the start's, the same for a run of any planner: common random
         numbers). A planner that draws random numbers builds its generator from it; the default
         does nothing."""
+        return None
 
     @abstractmethod
     def plan(self, frame: Frame) -> Plan:
