@@ -2,7 +2,7 @@
 
 Subcommands are registered by ``add_*_parser(sub)`` functions called from :func:`build_parser`:
 ``demo``, ``solve``, ``compare`` (:mod:`mnbv_opt.cli.instance`), ``simulate``, ``reproduce``
-(:mod:`mnbv_opt.cli.simulate`), ``sweep`` (:mod:`mnbv_opt.cli.sweep`), ``plot`` (:mod:`mnbv_opt.cli.plot`),
+(:mod:`mnbv_opt.cli.simulate`), ``sweep`` (:mod:`mnbv_opt.cli.sweep`), ``study`` (:mod:`mnbv_opt.cli.study`), ``plot`` (:mod:`mnbv_opt.cli.plot`),
 ``tune-filter`` (:mod:`mnbv_opt.cli.tune`) and ``bench`` (:mod:`mnbv_opt.bench.report`).
 Exit codes: 0 success; 1 a solver failed (its status is shown, one line on stderr says why);
 2 bad input — a missing or invalid file, bad options, an instance that starts infeasible — with one
@@ -90,6 +90,9 @@ def build_parser() -> argparse.ArgumentParser:
     from mnbv_opt.cli.sweep import add_sweep_parser
 
     add_sweep_parser(sub)
+    from mnbv_opt.cli.study import add_study_parser
+
+    add_study_parser(sub)
     from mnbv_opt.cli.tune import add_tune_parser  # tune-filter
 
     add_tune_parser(sub)
