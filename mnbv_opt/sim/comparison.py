@@ -19,6 +19,7 @@ A study file is TOML::
     label = "paper (flow)"        # unique; the folder is its label with unsafe characters replaced
     kind = "mnbv"                 # a registered planner (default "mnbv")
     objective = "supremum"        # and any other key of that planner's [planner] table
+    pair_with = "..."             # optional: a second paired comparison, with this planner
 
 A planner of the scenario's own kind starts from the scenario's planner options (its tuned
 ``frame_stop``, ρ, ...) and changes the keys its table gives; another kind starts from its defaults
@@ -75,6 +76,7 @@ class PlannerEntry:
     label: str
     kind: str
     table: dict
+    pair_with: str | None = None
 
     @property
     def folder(self) -> str:
@@ -169,8 +171,9 @@ def load_study_file(arg, runs: int | None = None, frames: int | None = None) -> 
             planner_class(kind)
         except InputError as e:
             raise InputError(f"{t.where}: {e}") from None
-        table = {k: v for k, v in t.data.items() if k not in ("label", "kind")}
-        planners.append(PlannerEntry(label, kind, table))
+        pair = t.string("pair_with", None) if t.has("pair_with") else None
+        table = {k: v for k, v in t.data.items() if k not in ("label", "kind", "pair_with")}
+        planners.append(PlannerEntry(label, kind, table, pair))
     top.done()
     if not planners:
         raise InputError(f"{path}: no [[planners]]")
@@ -181,6 +184,9 @@ def load_study_file(arg, runs: int | None = None, frames: int | None = None) -> 
             raise InputError(f"{path}: two planners have the label {lab!r} (or the same folder {folders[i]!r})")
     if reference not in labels:
         raise InputError(f"{path}: [study] reference {reference!r} is not a planner label ({', '.join(labels)})")
+    for p in planners:
+        if p.pair_with is not None and (p.pair_with not in labels or p.pair_with == p.label):
+            raise InputError(f"{path}: planner {p.label!r}: pair_with {p.pair_with!r} is not another planner's label")
     spec = StudySpec(name, description, str(path), tuple(scenarios), tuple(planners), reference, runs, frames, factor)
     # every scenario and every (scenario, planner) checked now, before any work
     names = []

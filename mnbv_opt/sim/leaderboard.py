@@ -19,7 +19,9 @@ which the planner is better (``d_i < 0``), and the two-sided Wilcoxon signed-ran
 zero differences dropped, exact or normal approximation as scipy chooses), its p-value and the
 p-value adjusted by Holm's step-down method over the planners of the scenario (the family of the
 scenario's comparisons with the reference). A planner that is the reference, or whose differences are
-all zero, has no test (None).
+all zero, has no test (None). A planner with ``pair_with`` gets a second paired comparison, with that
+planner (``vs_pair``; e.g. the same realization of the paper's planner), not Holm-adjusted (one
+planned comparison each).
 """
 
 from __future__ import annotations
@@ -134,6 +136,11 @@ def leaderboard(spec, cells, wall_seconds: float | None = None) -> dict:
         ref = metrics[spec.reference][2]
         rows = [_row(lab, c.planner.kind, obj if c.objectives else None, m, None if lab == spec.reference else ref)
                 for lab, (c, obj, m) in metrics.items()]
+        for r, (c, _, m) in zip(rows, metrics.values(), strict=True):
+            other = c.planner.pair_with
+            r["vs_pair"] = None if other is None else {
+                "planner": other, "mean_error": paired(m["mean_error"], metrics[other][2]["mean_error"]),
+                "worst_error": paired(m["worst_error"], metrics[other][2]["worst_error"])}
         for key in ("mean_error", "worst_error"):
             adj = holm([None if r["vs_reference"] is None else r["vs_reference"][key]["wilcoxon_p"] for r in rows])
             for r, a in zip(rows, adj, strict=True):
@@ -165,7 +172,8 @@ def leaderboard(spec, cells, wall_seconds: float | None = None) -> dict:
         "runs": spec.runs,
         "frames": spec.frames,
         "angular_speed_factor": spec.angular_speed_factor,
-        "planners": [{"label": p.label, "kind": p.kind, "table": p.table} for p in spec.planners],
+        "planners": [{"label": p.label, "kind": p.kind, "table": p.table, "pair_with": p.pair_with}
+                     for p in spec.planners],
         "scenarios": scenarios,
         "curves": curves,
         "wall_seconds": wall_seconds,
@@ -254,6 +262,19 @@ def to_markdown(board: dict) -> str:
                      f"{r['mean_turn_per_frame_deg']:.2f} / {r['max_turn_per_frame_deg']:.2f}",
                      f"{1000 * r['mean_path_per_frame_m']:.1f}", f"{r['ms_per_frame']:.2f}", *cmp_cells]
             lines.append("| " + " | ".join(cells) + " |")
+        pairs = [r for r in s["rows"] if r.get("vs_pair")]
+        if pairs:
+            lines += ["", "Paired with another planner (the study file's pair_with):", "",
+                      "| planner | paired with | Δ mean (cm), 95 % CI | better in | Wilcoxon p | Δ worst (cm), 95 % CI "
+                      "| better in | Wilcoxon p |", "|---|---|---|---|---|---|---|---|"]
+            for r in pairs:
+                v = r["vs_pair"]
+                me, we = v["mean_error"], v["worst_error"]
+                lines.append(f"| {r['planner']} | {v['planner']} | {100 * me['mean_difference']:+.3f} "
+                             f"({_ci(me['mean_difference_ci95'])}) | {100 * me['better_fraction']:.0f} % | "
+                             f"{_p(me['wilcoxon_p'])} | {100 * we['mean_difference']:+.3f} "
+                             f"({_ci(we['mean_difference_ci95'])}) | {100 * we['better_fraction']:.0f} % | "
+                             f"{_p(we['wilcoxon_p'])} |")
         lines.append("")
     lines += ["Errors over the frames after the warm-up: mean over targets, and the worst target per frame; averaged "
               "over runs with 95 % Student-t intervals over the per-run values. FOV viol.: target-frames outside the "

@@ -32,6 +32,7 @@ kind = "static"
 [[planners]]
 label = "random"
 kind = "random"
+pair_with = "static"
 """
 
 
@@ -95,6 +96,9 @@ def test_leaderboard_is_the_same_for_one_and_two_workers_and_on_dask(study_file,
     assert sorted(r["mean_error_m"] for r in rows) == [r["mean_error_m"] for r in rows]
     ref = [r for r in rows if r["reference"]]
     assert len(ref) == 1 and ref[0]["vs_reference"] is None
+    (rnd,) = [r for r in rows if r["planner"] == "random"]
+    assert rnd["vs_pair"]["planner"] == "static" and rnd["vs_pair"]["mean_error"]["wilcoxon_p"] is not None
+    assert "Paired with another planner" in (tmp_path / "w2" / "leaderboard.md").read_text()
     # common random numbers: every planner's run 0 starts at the same pose
     starts = [np.load(tmp_path / "w1" / "olympic_rings" / f / f"{o}.npz")["camera_position"][:, 0]
               for f, o in (("paper__flow_", "supremum"), ("static", "static"), ("random", "random"))]
@@ -118,6 +122,7 @@ def test_resume_reads_finished_cells(study_file, tmp_path):
     (("kind = \"random\"", "kind = \"random\"\ntries = 0"), "tries"),
     (("name = \"olympic_rings\"", "name = \"nowhere\""), "nowhere"),
     (("runs = 3", "runs = 1"), "at least 2 runs"),
+    (("pair_with = \"static\"", "pair_with = \"random\""), "pair_with"),
     (("name = \"olympic_rings\"", "name = \"olympic_rings\"\nset = { \"camera.angular_speed\" = 10.0 }"),
      "angular_speed_factor"),
     (("name = \"olympic_rings\"", "name = \"olympic_rings\"\nset = { \"filter.q\" = -1.0 }"), "q"),
@@ -144,3 +149,18 @@ def test_the_cli_runs_a_study_and_reports_bad_files(study_file, tmp_path, capsys
     assert main(["study", str(bad), "--out", str(tmp_path / "x"), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "name" in err
+
+
+def test_the_bundled_study_follows_its_stated_rules():
+    """runs: 80 % power for a 0.4-sd paired effect at 5 % (t-test size over Wilcoxon's efficiency 3/pi);
+    every scenario bundled; the reference is the paper's flow with the supremum."""
+    import math
+
+    from scipy.stats import norm
+
+    spec = load_study_file("baselines")
+    n = ((norm.ppf(0.975) + norm.ppf(0.8)) / 0.4) ** 2 / (3 / math.pi)
+    assert spec.runs == math.ceil(n)
+    ref = spec.planner(spec.reference)
+    assert ref.kind == "mnbv" and ref.table.get("objective") == "supremum" and "realization" not in ref.table
+    assert spec.angular_speed_factor == 2.0
