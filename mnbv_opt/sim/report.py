@@ -24,6 +24,11 @@ so the prose's tables cannot drift from the study's files). The kinds:
     a study's time per frame and stage, wall time and throughput.
 ``tuning DIR ...``
     the choices of ``mnbv tune-filter`` (``DIR/tuning.json``), one row per calibration.
+``leaderboard DIR``
+    a planner comparison (``mnbv study``, ``DIR/leaderboard.json``) in one table: a row per planner,
+    a column per scenario, each cell the mean error after the warm-up with its 95 % interval and the
+    verdict against the reference by :data:`VERDICT_ALPHA` (:func:`comparison_table`), then the
+    paired comparisons of ``pair_with``.
 """
 
 from __future__ import annotations
@@ -48,6 +53,10 @@ VARIANTS = {
 }
 #: a correlation "reaches" the paper's when it is at least the paper's value minus this
 CORRELATION_SLACK = 0.05
+#: a planner is better / worse than a comparison's reference when the Wilcoxon test's p-value
+#: (Holm-adjusted over the scenario's planners) is below this and the mean paired difference is
+#: negative / positive; otherwise the two are not told apart ("≈")
+VERDICT_ALPHA = 0.05
 
 
 def _load(path: Path) -> dict:
@@ -274,6 +283,68 @@ def tuning_table(dirs) -> str:
 
 
 # ========================================================================================= blocks
+def _verdict(cmp: dict | None, key: str = "wilcoxon_p_holm") -> str:
+    if cmp is None:
+        return ""
+    p = cmp.get(key)
+    if p is None or not p < VERDICT_ALPHA:
+        return "≈"
+    return "better" if cmp["mean_difference"] < 0 else "worse"
+
+
+def comparison_table(board: dict) -> str:
+    """A planner comparison's leaderboard in one table (the ``leaderboard`` block kind): rows in the
+    study file's order, the reference first; per scenario the mean error after the warm-up (cm)
+    with its 95 % interval, the verdict against the reference (:data:`VERDICT_ALPHA`, Holm-adjusted)
+    and the field-of-view violations when there are any; then the ``pair_with`` comparisons."""
+    names = list(board["scenarios"])
+    ref = board["reference"]
+    labels = [p["label"] for p in board["planners"]]
+    labels = [ref] + [lab for lab in labels if lab != ref]
+    rows = {n: {r["planner"]: r for r in board["scenarios"][n]["rows"]} for n in names}
+    runs = {n: board["scenarios"][n]["rows"][0]["runs"] for n in names}
+    head = ["planner", *[f"{n} ({board['scenarios'][n]['targets']} targets, {runs[n]} runs)" for n in names]]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for lab in labels:
+        cells = [f"**{lab}** (reference)" if lab == ref else lab]
+        for n in names:
+            r = rows[n][lab]
+            v = r["vs_reference"]
+            text = f"{_cm(r['mean_error_m'])} ({_ci(r['mean_error_ci95_m'])})"
+            if v is not None:
+                text += f" {_verdict(v['mean_error'])}"
+            if r["fov_violations"]:
+                text += f", **{r['fov_violations']} FOV viol.**"
+            cells.append(text)
+        lines.append("| " + " | ".join(cells) + " |")
+    pairs = [(lab, n) for lab in labels for n in names if rows[n][lab].get("vs_pair")]
+    if pairs:
+        lines += ["", "| planner | paired with | " + " | ".join(f"{n}: Δ mean (cm)" for n in names) + " |",
+                  "|" + "---|" * (2 + len(names))]
+        for lab in dict.fromkeys(lab for lab, _ in pairs):
+            other = next(rows[n][lab]["vs_pair"]["planner"] for n in names if rows[n][lab].get("vs_pair"))
+            cells = [lab, other]
+            for n in names:
+                v = rows[n][lab].get("vs_pair")
+                if v is None:
+                    cells.append("–")
+                    continue
+                me = v["mean_error"]
+                cells.append(f"{100 * me['mean_difference']:+.3f} ({_ci(me['mean_difference_ci95'])}) "
+                             f"{_verdict(me, 'wilcoxon_p')}, p {_pval(me['wilcoxon_p'])}")
+            lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", f"Mean error after the warm-up (cm) with its 95 % interval over runs. Verdict against the reference "
+              f"(paired runs): better / worse when the two-sided Wilcoxon signed-rank test, Holm-adjusted over the "
+              f"scenario's planners, gives p < {VERDICT_ALPHA:g} (a pair_with comparison: unadjusted), ≈ otherwise."]
+    return "\n".join(lines)
+
+
+def _pval(p) -> str:
+    if p is None:
+        return "–"
+    return f"{p:.1e}" if p < 1e-3 else f"{p:.3f}"
+
+
 def render(args: str, root: Path) -> str:
     """The generated text of one block (``KIND ARG ...``), without a trailing newline."""
     parts = args.split()
@@ -295,7 +366,9 @@ def render(args: str, root: Path) -> str:
         return speed_table(_load(root / rest[0] / "summary.json"))
     if kind == "tuning" and rest:
         return tuning_table([root / d for d in rest])
-    raise InputError(f"unknown report block {args!r} (kinds: study DIR, claims DIR [SWEEP ...], speed DIR, file PATH, tuning DIR ...)")
+    if kind == "leaderboard" and len(rest) == 1:
+        return comparison_table(_load(root / rest[0] / "leaderboard.json"))
+    raise InputError(f"unknown report block {args!r} (kinds: study DIR, claims DIR [SWEEP ...], speed DIR, file PATH, tuning DIR ..., leaderboard DIR)")
 
 
 def update_text(text: str, root: Path) -> tuple[str, list[str]]:
