@@ -11,6 +11,14 @@ thin (a range-elongated covariance) the path bends sharply at first and needs a 
 
 :func:`h_gradient_analytic` is Proposition 3.1 written out in numpy with the closed-form derivative
 of Σ(p); it is independent of CasADi's automatic differentiation and the tests compare the two.
+
+**Beliefs.** Σ(p) is the planner's *belief* of the measurement covariance, one of
+:data:`~mnbv_opt.model.symbolic.BELIEFS` (``belief=`` of :func:`potential`, :func:`potential_gradient`,
+:func:`next_best_view`, :func:`planner`): ``"stereo"``, the true ``J Q Jᵀ`` (the default, and the only
+one the closed forms :func:`sigma_and_derivatives`, :func:`h_gradient_analytic` and
+:func:`sx_trace_h_grad` are written for), ``"independent"`` (its diagonal) or ``"isotropic"``
+(``σ_z(z)² I``); the other beliefs' gradients are CasADi's automatic differentiation. Only the relative
+stage uses a belief: the objective, the realization and the filter keep the true model.
 """
 
 from __future__ import annotations
@@ -25,7 +33,7 @@ from mnbv_opt.checks import as_points, as_rotation, as_spd
 from mnbv_opt.compiled import Buffered, compiled
 from mnbv_opt.errors import InputError, SolverError
 from mnbv_opt.model.camera import StereoCamera
-from mnbv_opt.model.symbolic import CRITERIA, camera_graphs
+from mnbv_opt.model.symbolic import BELIEFS, CRITERIA, belief_tag, camera_graphs
 
 #: relative "gradient vanished" threshold: the path stops where ‖∇h‖ · 1 m <= GRAD_RTOL · h(p_start);
 #: the same number (times h) regularizes the speed of the arclength flow.
@@ -42,7 +50,8 @@ MAX_STEPS = 4096
 class NBVResult:
     """The relative next best view: ``position`` p_o, the criterion at the start and at p_o, the
     length of the integrated path, the number of RK4 steps of the accepted solution, the gradient
-    norm at the start, and the step-doubling error estimate of the endpoint (metres)."""
+    norm at the start, the step-doubling error estimate of the endpoint (metres), the criterion and
+    the belief of the measurement noise it was planned with (the values are the belief's)."""
 
     position: np.ndarray
     start: np.ndarray
@@ -53,11 +62,17 @@ class NBVResult:
     gradient_norm: float
     error_estimate: float
     criterion: str
+    belief: str = "stereo"
 
 
 def _check_criterion(criterion: str):
     if criterion not in CRITERIA:
         raise InputError(f"unknown criterion {criterion!r}; expected one of {', '.join(CRITERIA)}")
+
+
+def _check_belief(belief: str):
+    if belief not in BELIEFS:
+        raise InputError(f"unknown belief {belief!r}; expected one of {', '.join(BELIEFS)}")
 
 
 def _start_point(camera: StereoCamera, p_start) -> np.ndarray:
@@ -81,20 +96,22 @@ def relative_prior(prior, R=None) -> np.ndarray:
     return R.T @ A @ R
 
 
-def potential(camera: StereoCamera, prior, p, R=None, criterion: str = "trace") -> float:
-    """``h(p)``: the criterion of the fused covariance at relative position p."""
+def potential(camera: StereoCamera, prior, p, R=None, criterion: str = "trace", belief: str = "stereo") -> float:
+    """``h(p)``: the criterion of the fused covariance at relative position p (Σ(p) of ``belief``)."""
     _check_criterion(criterion)
+    _check_belief(belief)
     A = relative_prior(prior, R)
     p = _start_point(camera, p)
-    return float(camera_graphs(camera).h[criterion](p, A))
+    return float(camera_graphs(camera, belief).h[criterion](p, A))
 
 
-def potential_gradient(camera: StereoCamera, prior, p, R=None, criterion: str = "trace"):
-    """``(h(p), ∇h(p))`` by CasADi's automatic differentiation."""
+def potential_gradient(camera: StereoCamera, prior, p, R=None, criterion: str = "trace", belief: str = "stereo"):
+    """``(h(p), ∇h(p))`` by CasADi's automatic differentiation (Σ(p) of ``belief``)."""
     _check_criterion(criterion)
+    _check_belief(belief)
     A = relative_prior(prior, R)
     p = _start_point(camera, p)
-    hv, g = camera_graphs(camera).h_grad[criterion](p, A)
+    hv, g = camera_graphs(camera, belief).h_grad[criterion](p, A)
     return float(hv), np.array(g).ravel()
 
 
@@ -140,6 +157,7 @@ def next_best_view(
     criterion: str = "trace",
     tol: float = DEFAULT_TOL,
     max_steps: int = MAX_STEPS,
+    belief: str = "stereo",
 ) -> NBVResult:
     """Integrate the gradient flow (11) of h from ``p_start`` along a path of length ``max_travel``.
 
@@ -153,12 +171,17 @@ def next_best_view(
     criterion : ``"trace"`` (the paper's), ``"det"`` or ``"max_eig"``.
     tol : accuracy of the endpoint (m, default 0.1 µm), by the Richardson error estimate of RK4
         with a growing number of steps.
+    max_steps : cap on the RK4 steps of the path.
+    belief : the measurement covariance Σ(p) the view is planned with, one of
+        :data:`~mnbv_opt.model.symbolic.BELIEFS`: ``"stereo"`` (the true ``J Q Jᵀ``), ``"independent"``
+        (its diagonal), ``"isotropic"`` (``σ_z(z)² I``, ``σ_z = σ z²/(f b)``).
 
     The path stops early where the gradient vanishes (``‖∇h‖ <= GRAD_RTOL · h(p_start)`` per metre), so
     ``‖p_o - p_start‖ <= path_length <= max_travel`` and ``value_after <= value_before``.
     """
     _check_criterion(criterion)
-    P = planner(camera, criterion)
+    _check_belief(belief)
+    P = planner(camera, criterion, belief)
     if _plain(p_start, (3,)) and _plain(prior, (3, 3)) and (R is None or _plain(R, (3, 3))):
         # fast path: the compiled call checks the inputs too; max_travel is checked after it, as below
         try:
@@ -259,17 +282,18 @@ def _sx_input_ok(p, A, R):
     return ok
 
 
-def _flow_pieces(camera: StereoCamera, criterion: str):
+def _flow_pieces(camera: StereoCamera, criterion: str, belief: str = "stereo"):
     """``rhs(p, A, eps) -> (-∇h/(‖∇h‖+eps), ‖∇h‖/(‖∇h‖+eps))``, ``hfun(p, A) -> h`` and
-    ``hg(p, A) -> (h, ∇h)`` of the arclength flow (11); the trace criterion in the closed form of
-    :func:`sx_trace_h_grad`, the others by automatic differentiation (:func:`camera_graphs`)."""
+    ``hg(p, A) -> (h, ‖∇h‖)`` of the arclength flow (11); the trace criterion of the true model
+    (``belief = "stereo"``) in the closed form of :func:`sx_trace_h_grad`, the other criteria and
+    beliefs by automatic differentiation (:func:`camera_graphs`)."""
     p = ca.SX.sym("p", 3)
     A = ca.SX.sym("A", 3, 3)
     eps = ca.SX.sym("eps")
-    if criterion == "trace":
+    if criterion == "trace" and belief == "stereo":
         hexpr, g = sx_trace_h_grad(camera, p, A)
     else:
-        hexpr, g = camera_graphs(camera).h_grad[criterion](p, A)
+        hexpr, g = camera_graphs(camera, belief).h_grad[criterion](p, A)
     gn = ca.norm_2(g)
     inv = 1 / (gn + eps)  # one division instead of four
     rhs = ca.Function("rhs", [p, A, eps], [ca.vertcat(-g * inv, gn * inv)])
@@ -297,13 +321,14 @@ def _rk4(rhs, p, A, eps, ds, steps: int):
     return y
 
 
-def planner_pair(camera: StereoCamera, criterion: str, steps: int = PAIR_STEPS) -> ca.Function:
+def planner_pair(camera: StereoCamera, criterion: str, steps: int = PAIR_STEPS, belief: str = "stereo") -> ca.Function:
     """The hot path's first call: ``F(p0, A_world, R, L, rtol) -> (h0, ‖∇h(p0)‖, p_N, p_2N, len_2N,
     h(p_2N), err, A_rel, ok)``: the camera-frame prior ``A_rel = Rᵀ A_world R``, the flow integrated with
     N and with 2N RK4 steps of ``L/N``, ``L/2N`` (speed regularization ``eps = rtol |h0|``), the
     Richardson estimate ``err = ‖p_2N - p_N‖/15`` of the 2N endpoint's error, and ``ok`` =
-    :func:`_sx_input_ok`. The same flow as :meth:`CameraGraphs.nbv_pair` (tests compare them)."""
-    rhs, hfun, hg = _flow_pieces(camera, criterion)
+    :func:`_sx_input_ok`. The same flow as :meth:`CameraGraphs.nbv_pair` (tests compare them). ``belief``:
+    the Σ(p) of :func:`_flow_pieces` (its name is part of the Function's, except for ``"stereo"``)."""
+    rhs, hfun, hg = _flow_pieces(camera, criterion, belief)
     p = ca.SX.sym("p0", 3)
     Aw = ca.SX.sym("A", 3, 3)
     R = ca.SX.sym("R", 3, 3)
@@ -319,21 +344,23 @@ def planner_pair(camera: StereoCamera, criterion: str, steps: int = PAIR_STEPS) 
     outs = [h0, gn0, pa, pb, yb[3], hfun(pb, A), err, ca.vec(A), _sx_input_ok(p, Aw, R)]
     names = ["h0", "gn0", "p_N", "p_2N", "len_2N", "h_2N", "err", "A_rel", "ok"]
     outs = ca.cse(outs)  # merge repeated subexpressions (bitwise the same values, ~8% fewer operations)
-    return ca.Function(f"nbv_plan_{criterion}_{steps}", [p, Aw, R, L, rtol], outs, ["p0", "A", "R", "L", "rtol"], names)
+    return ca.Function(f"nbv_plan_{criterion}{belief_tag(belief)}_{steps}", [p, Aw, R, L, rtol], outs,
+                       ["p0", "A", "R", "L", "rtol"], names)
 
 
-def planner_chunk(camera: StereoCamera, criterion: str, steps: int = CHUNK_STEPS) -> ca.Function:
+def planner_chunk(camera: StereoCamera, criterion: str, steps: int = CHUNK_STEPS,
+                  belief: str = "stereo") -> ca.Function:
     """``chunk(y (4), A_rel, ds, eps) -> (y_next, h(y_next[:3]))``: ``steps`` RK4 steps of size ds of
-    the augmented flow ``y = (p, length)``, and the criterion at the new point."""
-    rhs, hfun, _ = _flow_pieces(camera, criterion)
+    the augmented flow ``y = (p, length)``, and the criterion at the new point (Σ(p) of ``belief``)."""
+    rhs, hfun, _ = _flow_pieces(camera, criterion, belief)
     y0 = ca.SX.sym("y", 4)
     A = ca.SX.sym("A", 3, 3)
     ds = ca.SX.sym("ds")
     eps = ca.SX.sym("eps")
     y = _rk4(rhs, y0[:3], A, eps, ds, steps)
     y1 = ca.vertcat(y[:3], y0[3] + y[3])
-    return ca.Function(f"nbv_step_{criterion}_{steps}", [y0, A, ds, eps], ca.cse([y1, hfun(y1[:3], A)]),
-                       ["y", "A", "ds", "eps"], ["y_next", "h"])
+    return ca.Function(f"nbv_step_{criterion}{belief_tag(belief)}_{steps}", [y0, A, ds, eps],
+                       ca.cse([y1, hfun(y1[:3], A)]), ["y", "A", "ds", "eps"], ["y_next", "h"])
 
 
 def _repeat(F: ca.Function, times: int) -> ca.Function:
@@ -350,7 +377,7 @@ def _repeat(F: ca.Function, times: int) -> ca.Function:
 
 
 class NBVPlanner:
-    """The relative next best view of one camera and criterion, on the hot path: the step-doubling
+    """The relative next best view of one camera, criterion and belief, on the hot path: the step-doubling
     pair, the rotation of the prior into the camera frame and the input checks are one natively
     compiled Function (:func:`planner_pair`) called through a zero-copy buffer; refinement, rarely
     needed, repeats a compiled chunk of RK4 steps (:func:`planner_chunk`). :meth:`solve` takes the
@@ -358,12 +385,14 @@ class NBVPlanner:
     :func:`next_best_view` goes through :meth:`solve_world`, which validates in the compiled call
     and falls back to the Python checks (and their error messages) when that check fails."""
 
-    def __init__(self, camera: StereoCamera, criterion: str = "trace"):
+    def __init__(self, camera: StereoCamera, criterion: str = "trace", belief: str = "stereo"):
         _check_criterion(criterion)
+        _check_belief(belief)
         self.camera = camera
         self.criterion = criterion
-        self.graphs = camera_graphs(camera)
-        b = self._pair = Buffered(compiled(planner_pair(camera, criterion, PAIR_STEPS)))
+        self.belief = belief
+        self.graphs = camera_graphs(camera, belief)
+        b = self._pair = Buffered(compiled(planner_pair(camera, criterion, PAIR_STEPS, belief)))
         self._p0 = b.args[0]
         self._A = b.args[1].reshape(3, 3, order="F")  # views of the input buffers
         self._R = b.args[2].reshape(3, 3, order="F")
@@ -376,7 +405,7 @@ class NBVPlanner:
     def _build_chunks(self):
         """The compiled refinement chunks (CHUNK_STEPS and LONG_CHUNK x CHUNK_STEPS RK4 steps). Both read
         one shared set of input arrays; their prior is the pair's ``A_rel`` output itself (zero-copy)."""
-        F = planner_chunk(self.camera, self.criterion, CHUNK_STEPS)
+        F = planner_chunk(self.camera, self.criterion, CHUNK_STEPS, self.belief)
         short, long_ = Buffered(compiled(F)), Buffered(compiled(_repeat(F, LONG_CHUNK)))
         self._y0 = short.args[0]
         self._ds_eps = np.zeros(2)
@@ -433,7 +462,7 @@ class NBVPlanner:
         if not (math.isfinite(h0) and math.isfinite(gnorm)):
             raise SolverError(f"uncertainty potential is not finite at {p0.tolist()}")
         if gnorm <= GRAD_RTOL * abs(h0) or L == 0:
-            return _result(p0, p0.copy(), h0, h0, 0.0, 0, gnorm, 0.0, self.criterion)
+            return _result(p0, p0.copy(), h0, h0, 0.0, 0, gnorm, 0.0, self.criterion, self.belief)
         steps = 2 * PAIR_STEPS
         # Richardson estimate of the error of the 2N-step endpoint (RK4: error ∝ N⁻⁴), from the pair
         err = er.item()
@@ -451,7 +480,7 @@ class NBVPlanner:
             raise SolverError(
                 f"next best view integration failed from {p0.tolist()} (end {p_end.tolist()}, h {h0:.3e} -> {h_end:.3e})"
             )
-        return _result(p_end, p0, h0, h_end, length, steps, gnorm, err, self.criterion)
+        return _result(p_end, p0, h0, h_end, length, steps, gnorm, err, self.criterion, self.belief)
 
 
 _NBV_FIELDS = tuple(NBVResult.__dataclass_fields__)
@@ -465,17 +494,17 @@ def _result(*values) -> NBVResult:
 
 
 _PLANNERS: dict[tuple, NBVPlanner] = {}
-_LAST_PLANNER: list = [None]  # (camera, criterion, planner) of the last request
+_LAST_PLANNER: list = [None]  # (camera, criterion, belief, planner) of the last request
 
 
-def planner(camera: StereoCamera, criterion: str = "trace") -> NBVPlanner:
-    """The cached :class:`NBVPlanner` of a camera and criterion (built and compiled once per process)."""
+def planner(camera: StereoCamera, criterion: str = "trace", belief: str = "stereo") -> NBVPlanner:
+    """The cached :class:`NBVPlanner` of a camera, criterion and belief (built and compiled once per process)."""
     last = _LAST_PLANNER[0]
-    if last is not None and last[0] is camera and last[1] == criterion:
-        return last[2]
-    key = (camera, criterion)
+    if last is not None and last[0] is camera and last[1] == criterion and last[2] == belief:
+        return last[3]
+    key = (camera, criterion, belief)
     P = _PLANNERS.get(key)
     if P is None:
-        P = _PLANNERS[key] = NBVPlanner(camera, criterion)
-    _LAST_PLANNER[0] = (camera, criterion, P)
+        P = _PLANNERS[key] = NBVPlanner(camera, criterion, belief)
+    _LAST_PLANNER[0] = (camera, criterion, belief, P)
     return P

@@ -4,8 +4,9 @@ The SX builders (``sx_*``) are pure functions from SX expressions to SX expressi
 triangulation (1), its Jacobian, the covariance (7)-(9), the fused covariance of Lemma 2.1 and its
 criteria, relative coordinates (15), the field of view (14)/(17) (from the one definition in
 :mod:`mnbv_opt.geometry`), ψ (13), Rodrigues' formula and the quantized observation.
-:func:`camera_graphs` wraps them in compiled ``casadi.Function`` objects, cached per camera, that the
-relative next-best-view code and the measurement model call. The realization stage builds its own
+:func:`camera_graphs` wraps them in compiled ``casadi.Function`` objects, cached per camera (and per belief of
+the planner about the measurement noise, :data:`BELIEFS`), that the relative next-best-view code and the
+measurement model call. The realization stage builds its own
 graphs from these builders (:mod:`mnbv_opt.realize.barrier`, :mod:`mnbv_opt.realize.nlp`).
 """
 
@@ -21,6 +22,9 @@ from mnbv_opt.geometry import fov_affine, fov_phi, fov_signed
 from mnbv_opt.model.camera import StereoCamera
 
 CRITERIA = ("trace", "det", "max_eig")
+#: what the planner's relative next best view believes the measurement covariance to be (docs/model.md,
+#: "Beliefs"): the true stereo ``J Q Jᵀ``, its diagonal, or an isotropic range-dependent ``σ_z(z)² I``
+BELIEFS = ("stereo", "independent", "isotropic")
 
 
 # ---------------------------------------------------------------------------------------- builders
@@ -58,6 +62,44 @@ def sx_sigma_rel(cam: StereoCamera, p):
     """Relative-frame measurement covariance ``J Q Jᵀ`` with J taken at ``project(p)``."""
     J = sx_jacobian(cam, sx_project(cam, p))
     return cam.pixel_sigma**2 * ca.mtimes(J, J.T)
+
+
+def sx_sigma_independent(cam: StereoCamera, p):
+    """The belief ``"independent"``: the stereo covariance with its correlations dropped,
+    ``diag(J Q Jᵀ)`` (the same J, camera frame).
+
+    Multiplied out (``k = σ²/(f b)²``): ``k z² diag(2x² + b²/2, 2y² + b², 2z²)``; the dropped terms are
+    ``2 k z² (x y, x z, y z)``, zero only on the optical axis.
+    """
+    return ca.diag(ca.diag(sx_sigma_rel(cam, p)))
+
+
+def sx_sigma_isotropic(cam: StereoCamera, p):
+    """The belief ``"isotropic"``: ``σ_z(z)² I₃`` with ``σ_z(z) = σ z²/(f b)``, the deviation of the stereo
+    depth ``z = f b / d`` for a deviation σ of the disparity d (``|∂z/∂d| = z²/(f b)``); z the depth."""
+    s = cam.pixel_sigma * p[2] * p[2] / (cam.focal * cam.baseline)
+    return (s * s) * ca.SX.eye(3)
+
+
+def sx_sigma_belief(cam: StereoCamera, p, belief: str = "stereo"):
+    """The camera-frame measurement covariance the planner believes in, one of :data:`BELIEFS`:
+    :func:`sx_sigma_rel` (``"stereo"``, the true model), :func:`sx_sigma_independent` or
+    :func:`sx_sigma_isotropic`."""
+    if belief == "stereo":
+        return sx_sigma_rel(cam, p)
+    if belief == "independent":
+        return sx_sigma_independent(cam, p)
+    if belief == "isotropic":
+        return sx_sigma_isotropic(cam, p)
+    raise ValueError(f"unknown belief {belief!r}; expected one of {', '.join(BELIEFS)}")
+
+
+def belief_tag(belief: str) -> str:
+    """The suffix of a Function name built with ``belief``: empty for ``"stereo"`` (the names, and the
+    compile cache's libraries, of the true model stay what they were), ``"_<belief>"`` otherwise."""
+    if belief not in BELIEFS:
+        raise ValueError(f"unknown belief {belief!r}; expected one of {', '.join(BELIEFS)}")
+    return "" if belief == "stereo" else f"_{belief}"
 
 
 def sx_fused(A, S):
@@ -235,18 +277,21 @@ def guard_graph(cam: StereoCamera, n: int) -> ca.Function:
 # ------------------------------------------------------------------------------- camera Functions
 @dataclass
 class CameraGraphs:
-    """Compiled Functions of one camera (built by :func:`camera_graphs`, cached per camera).
+    """Compiled Functions of one camera and belief (built by :func:`camera_graphs`, cached per camera
+    and belief).
 
     ``covariance(p, R) -> Σ`` (world frame, (9)); for each criterion ``h[c](p, A) -> h`` and
     ``h_grad[c](p, A) -> (h, ∇h)`` (automatic differentiation) where A is the prior covariance in
     the camera frame; ``nbv_rk4(c, N)`` is the arclength-parametrized gradient flow (11) over N RK4
-    steps in one call.
+    steps in one call. All of them use the camera-frame covariance of ``belief``
+    (:func:`sx_sigma_belief`; ``"stereo"``, the true ``J Q Jᵀ``, unless a planner's belief asks otherwise).
     """
 
     camera: StereoCamera
     covariance: ca.Function
     h: dict
     h_grad: dict
+    belief: str = "stereo"
     _maps: dict = field(default_factory=dict)
     _rk4: dict = field(default_factory=dict)
 
@@ -268,7 +313,7 @@ class CameraGraphs:
         A = ca.SX.sym("A", 3, 3)
         L = ca.SX.sym("L")
         eps = ca.SX.sym("eps")
-        hexpr = sx_criterion(sx_fused(A, sx_sigma_rel(self.camera, p)), criterion)
+        hexpr = sx_criterion(sx_fused(A, sx_sigma_belief(self.camera, p, self.belief)), criterion)
         g = ca.gradient(hexpr, p)
         gn = ca.norm_2(g)
         rhs = ca.Function("rhs", [p, A, eps], [ca.vertcat(-g / (gn + eps), gn / (gn + eps))])
@@ -296,11 +341,11 @@ class CameraGraphs:
         one SX graph: meant for a few steps (the reference path of the tests); the planner's
         refinement repeats the compiled :meth:`nbv_rk4_chunk` instead.
         """
-        key = ("rk4", criterion, steps)
+        key = ("rk4", self.belief, criterion, steps)
         F = self._rk4.get(key)
         if F is None:
             args, _, integrate = self._flow_expr(criterion)
-            F = ca.Function(f"nbv_rk4_{criterion}_{steps}", list(args), list(integrate(steps)))
+            F = ca.Function(f"nbv_rk4_{criterion}{belief_tag(self.belief)}_{steps}", list(args), list(integrate(steps)))
             self._rk4[key] = F
         return F
 
@@ -308,7 +353,7 @@ class CameraGraphs:
         """``steps`` RK4 steps of the arclength flow on the augmented state ``y = (p, length)``:
         ``chunk(y (4), A, ds, eps) -> y_next``, the step ``ds`` given (small: compile it once and
         call it repeatedly for long integrations)."""
-        key = ("chunk", criterion, steps)
+        key = ("chunk", self.belief, criterion, steps)
         F = self._rk4.get(key)
         if F is None:
             (p, A, L, eps), _, integrate = self._flow_expr(criterion)
@@ -316,7 +361,8 @@ class CameraGraphs:
             p1, l1, _ = integrate(steps)
             ds = ca.SX.sym("ds")
             outs = ca.substitute([ca.vertcat(p1, ell + l1)], [L], [ds * steps])
-            F = ca.Function(f"nbv_rk4_chunk_{criterion}_{steps}", [ca.vertcat(p, ell), A, ds, eps], outs)
+            F = ca.Function(f"nbv_rk4_chunk_{criterion}{belief_tag(self.belief)}_{steps}",
+                            [ca.vertcat(p, ell), A, ds, eps], outs)
             self._rk4[key] = F
         return F
 
@@ -324,7 +370,7 @@ class CameraGraphs:
         """One call for the usual case: ``F(p0, A, L, rtol) -> (h0, ‖∇h(p0)‖, p_N, len_N, p_2N, len_2N, h_2N)``,
         the flow integrated with N and with 2N RK4 steps (the step-doubling pair), with the speed
         regularization ``eps = rtol · |h(p0)|``."""
-        key = ("pair", criterion, steps)
+        key = ("pair", self.belief, criterion, steps)
         F = self._rk4.get(key)
         if F is None:
             (p, A, L, eps), (h0, gn0), integrate = self._flow_expr(criterion)
@@ -332,26 +378,33 @@ class CameraGraphs:
             pa, la, _ = integrate(steps)
             pb, lb, hb = integrate(2 * steps)
             outs = ca.substitute([h0, gn0, pa, la, pb, lb, hb], [eps], [rtol * ca.fabs(h0)])
-            F = ca.Function(f"nbv_pair_{criterion}_{steps}", [p, A, L, rtol], outs)
+            F = ca.Function(f"nbv_pair_{criterion}{belief_tag(self.belief)}_{steps}", [p, A, L, rtol], outs)
             self._rk4[key] = F
         return F
 
 
+def camera_graphs(cam: StereoCamera, belief: str = "stereo") -> CameraGraphs:
+    """The covariance and uncertainty-potential Functions of a camera under a belief of
+    :data:`BELIEFS` (default the true model), built once per (camera, belief)."""
+    belief_tag(belief)  # an unknown belief: ValueError
+    return _camera_graphs(cam, belief)
+
+
 @lru_cache(maxsize=64)
-def camera_graphs(cam: StereoCamera) -> CameraGraphs:
-    """Build (once per camera) the covariance and uncertainty-potential Functions."""
+def _camera_graphs(cam: StereoCamera, belief: str) -> CameraGraphs:
+    tag = belief_tag(belief)
     p = ca.SX.sym("p", 3)
     R = ca.SX.sym("R", 3, 3)
     A = ca.SX.sym("A", 3, 3)
-    S_rel = sx_sigma_rel(cam, p)
-    cov = ca.Function("covariance", [p, R], [ca.mtimes([R, S_rel, R.T])], ["p", "R"], ["S"])
+    S_rel = sx_sigma_belief(cam, p, belief)
+    cov = ca.Function(f"covariance{tag}", [p, R], [ca.mtimes([R, S_rel, R.T])], ["p", "R"], ["S"])
     Xi = sx_fused(A, S_rel)
     h, h_grad = {}, {}
     for c in CRITERIA:
         hc = sx_criterion(Xi, c)
-        h[c] = ca.Function(f"h_{c}", [p, A], [hc], ["p", "A"], ["h"])
-        h_grad[c] = ca.Function(f"h_grad_{c}", [p, A], [hc, ca.gradient(hc, p)], ["p", "A"], ["h", "g"])
-    return CameraGraphs(camera=cam, covariance=cov, h=h, h_grad=h_grad)
+        h[c] = ca.Function(f"h_{c}{tag}", [p, A], [hc], ["p", "A"], ["h"])
+        h_grad[c] = ca.Function(f"h_grad_{c}{tag}", [p, A], [hc, ca.gradient(hc, p)], ["p", "A"], ["h", "g"])
+    return CameraGraphs(camera=cam, covariance=cov, h=h, h_grad=h_grad, belief=belief)
 
 
 # ---------------------------------------------------------------------- barrier objective (19)

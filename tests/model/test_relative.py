@@ -3,7 +3,8 @@ import pytest
 from scipy.optimize import minimize
 
 from mnbv_opt import InputError, h_gradient_analytic, next_best_view, potential, potential_gradient
-from mnbv_opt.model.relative import sigma_and_derivatives
+from mnbv_opt.geometry import exp_so3
+from mnbv_opt.model.relative import planner, planner_pair, sigma_and_derivatives
 
 from conftest import random_rotation, random_spd
 
@@ -14,10 +15,11 @@ def _random_instance(rng):
     return A, p, random_rotation(rng)
 
 
-def _fd_gradient(cam, A, p, R, criterion, h=1e-6):
-    return np.array(
-        [(potential(cam, A, p + h * e, R, criterion) - potential(cam, A, p - h * e, R, criterion)) / (2 * h) for e in np.eye(3)]
-    )
+def _fd_gradient(cam, A, p, R, criterion, h=1e-6, belief="stereo"):
+    def f(q):
+        return potential(cam, A, q, R, criterion, belief)
+
+    return np.array([(f(p + h * e) - f(p - h * e)) / (2 * h) for e in np.eye(3)])
 
 
 def test_closed_form_sigma_matches_camera(cam, rng):
@@ -120,11 +122,86 @@ def test_zero_travel_and_rotation_invariance(cam, rng):
         (dict(prior=np.array([[1, 1e-3, 0], [0, 1, 0], [0, 0, 1.0]]) * 1e-4), "symmetric"),
         (dict(max_travel=-0.1), "max_travel"),
         (dict(criterion="logdet"), "criterion"),
+        (dict(belief="correlated"), "unknown belief 'correlated'; expected one of stereo, independent, isotropic"),
         (dict(R=np.diag([1.0, 1.0, -1.0])), "not a rotation"),
     ],
 )
 def test_next_best_view_bad_input(cam, kwargs, message):
     args = dict(prior=1e-4 * np.eye(3), p_start=[0, 0, 2.0], R=None, max_travel=0.03, criterion="trace")
     args.update(kwargs)
-    with pytest.raises(InputError, match=message):
+    with pytest.raises(InputError, match=message) as e:
         next_best_view(cam, **args)
+    assert "\n" not in str(e.value)
+
+
+# ------------------------------------------------------------------------------------ beliefs
+#: an instance off the optical axis with a correlated prior (camera frame), where the correlations of
+#: the stereo covariance matter: the three beliefs plan three different views
+_Q = exp_so3(np.array([0.3, -0.2, 0.5]))
+OFF_AXIS = dict(prior=_Q @ np.diag([2e-4, 5e-5, 1.2e-3]) @ _Q.T, p_start=np.array([0.5, -0.35, 2.2]), R=None,
+                max_travel=0.05)
+
+
+@pytest.mark.parametrize("criterion", ["trace", "det", "max_eig"])
+@pytest.mark.parametrize("belief", ["independent", "isotropic"])
+def test_belief_gradients_match_finite_differences(cam, rng, belief, criterion):
+    for _ in range(4):
+        A, p, R = _random_instance(rng)
+        h, g = potential_gradient(cam, A, p, R, criterion, belief)
+        assert h != potential(cam, A, p, R, criterion)  # not the stereo potential
+        np.testing.assert_allclose(g, _fd_gradient(cam, A, p, R, criterion, belief=belief), rtol=1e-5,
+                                   atol=1e-6 * np.linalg.norm(g))
+
+
+def test_isotropic_potential_depends_on_the_depth_only(cam, rng):
+    """With Σ = s(z) I, s = (σ z²/(f b))², h = tr (A⁻¹ + I/s)⁻¹ and dh/dz = tr(Ξ²) s'/s²: the gradient
+    points along the optical axis."""
+    k = (cam.pixel_sigma / (cam.focal * cam.baseline)) ** 2
+    for _ in range(4):
+        A, p, R = _random_instance(rng)
+        s, ds = k * p[2] ** 4, 4 * k * p[2] ** 3
+        Xi = np.linalg.inv(np.linalg.inv(R.T @ A @ R) + np.eye(3) / s)
+        h, g = potential_gradient(cam, A, p, R, belief="isotropic")
+        assert h == pytest.approx(np.trace(Xi), rel=1e-12)
+        np.testing.assert_allclose(g, [0, 0, np.trace(Xi @ Xi) * ds / s**2], rtol=1e-10, atol=1e-14 * abs(g[2]))
+
+
+def test_stereo_belief_is_the_true_model_as_before(cam):
+    """belief="stereo" is the default, bit for bit, with the same cached planner and the closed-form
+    graph of before (its name unchanged); the pinned view was computed before beliefs existed."""
+    a = next_best_view(cam, **OFF_AXIS)
+    b = next_best_view(cam, **OFF_AXIS, belief="stereo")
+    np.testing.assert_array_equal(a.position, b.position)
+    assert (a.value_after, a.iterations, a.belief, b.belief) == (b.value_after, b.iterations, "stereo", "stereo")
+    pinned = [0.543887439310858, -0.3324277369676799, 2.183732132554783]
+    np.testing.assert_allclose(a.position, pinned, rtol=0, atol=1e-12)
+    assert a.value_after == pytest.approx(0.0006472758630143241, rel=1e-12)
+    assert planner(cam) is planner(cam, "trace", "stereo") is not planner(cam, "trace", "independent")
+    assert planner_pair(cam, "trace").name() == "nbv_plan_trace_4"
+    assert planner_pair(cam, "trace", belief="independent").name() == "nbv_plan_trace_independent_4"
+
+
+def test_beliefs_plan_different_views_off_the_optical_axis(cam):
+    """Off the axis, dropping the correlations changes the view by centimetres; isotropic noise only
+    asks for a shorter range (straight along the axis); each view decreases its own belief's potential."""
+    views = {b: next_best_view(cam, **OFF_AXIS, belief=b) for b in ("stereo", "independent", "isotropic")}
+    p0, L = OFF_AXIS["p_start"], OFF_AXIS["max_travel"]
+    for b, v in views.items():
+        assert v.belief == b and v.value_after < v.value_before
+        assert v.value_after == pytest.approx(potential(cam, OFF_AXIS["prior"], v.position, None, belief=b), rel=1e-10)
+        assert np.linalg.norm(v.position - p0) <= L + 1e-12
+    assert np.linalg.norm(views["independent"].position - views["stereo"].position) > 0.03
+    np.testing.assert_allclose(views["isotropic"].position, p0 - [0, 0, L], atol=1e-9)
+    # the stereo view is better than the others under the true model (the one each view is observed with)
+    h_true = {b: potential(cam, OFF_AXIS["prior"], v.position) for b, v in views.items()}
+    assert h_true["stereo"] < min(h_true["independent"], h_true["isotropic"])
+
+
+def test_independent_equals_stereo_on_the_optical_axis(cam):
+    """On the axis with an axis-aligned prior the stereo covariance is diagonal along the whole path:
+    dropping its (zero) correlations changes nothing."""
+    kw = dict(prior=np.diag([2e-4, 5e-5, 1.2e-3]), p_start=np.array([0.0, 0.0, 2.2]), R=None, max_travel=0.05)
+    a = next_best_view(cam, **kw)
+    b = next_best_view(cam, **kw, belief="independent")
+    np.testing.assert_allclose(b.position, a.position, rtol=0, atol=1e-10)
+    assert b.value_after == pytest.approx(a.value_after, rel=1e-12)

@@ -1,8 +1,9 @@
 import casadi as ca
 import numpy as np
+import pytest
 
 from mnbv_opt.geometry import exp_so3
-from mnbv_opt.model.symbolic import sx_criterion, sx_exp_so3, sx_fused, sx_rint
+from mnbv_opt.model.symbolic import BELIEFS, camera_graphs, sx_criterion, sx_exp_so3, sx_fused, sx_rint, sx_sigma_belief
 from mnbv_opt.realize.barrier import sx_psi_field_jacobian, sx_w_step
 
 from conftest import random_spd
@@ -94,3 +95,64 @@ def test_w_step_solves_the_linearly_implicit_system(rng):
     # small h: the explicit Euler step
     got = np.array(W(rn, Rn, pn, xn, 0.1, 1e-9, G[:3], G[3:])).ravel()
     np.testing.assert_allclose(got, -1e-9 * G, rtol=1e-6)
+
+
+# ------------------------------------------------------------------------------------ beliefs
+def _stereo_numpy(cam, p):
+    """σ² J Jᵀ from the pixels of p and the Jacobian of (1) as docs/model.md writes it, f from the
+    image width and the field of view (not from the camera's own methods)."""
+    b, s = cam.baseline, cam.pixel_sigma
+    f = cam.width / (2 * np.tan(np.radians(cam.fov_deg) / 2))
+    x, y, z = p
+    xl, xr, yp = f * (x + b / 2) / z, f * (x - b / 2) / z, f * y / z
+    d = xl - xr
+    J = b / d**2 * np.array([[-xr, xl, 0.0], [-yp, yp, d], [-f, f, 0.0]])
+    return s * s * J @ J.T, f
+
+
+def _belief_points(rng):
+    """Relative positions well off the optical axis (random, |x| and |y| at least 0.2 m), and one on it."""
+    pts = [np.array([*(rng.choice([-1, 1], 2) * rng.uniform(0.2, 0.8, 2)), rng.uniform(0.5, 5.0)]) for _ in range(8)]
+    return pts + [np.array([0.0, 0.0, 2.5])]
+
+
+def test_belief_covariances_match_numpy(cam, rng):
+    """stereo = σ² J Jᵀ; independent = its diagonal; isotropic = (σ z²/(f b))² I; all symmetric positive
+    definite. Off the optical axis the independent belief drops non-zero correlations, on it none (to rounding)."""
+    p_sym = ca.SX.sym("p", 3)
+    F = {b: ca.Function(b, [p_sym], [sx_sigma_belief(cam, p_sym, b)]) for b in BELIEFS}
+    for p in _belief_points(rng):
+        S, f = _stereo_numpy(cam, p)
+        got = {b: np.array(F[b](p)) for b in BELIEFS}
+        np.testing.assert_allclose(got["stereo"], S, rtol=1e-12, atol=1e-15 * np.abs(S).max())
+        np.testing.assert_allclose(got["independent"], np.diag(np.diag(S)), rtol=1e-12, atol=0)
+        sz = cam.pixel_sigma * p[2] ** 2 / (f * cam.baseline)
+        np.testing.assert_allclose(got["isotropic"], sz**2 * np.eye(3), rtol=1e-12, atol=0)
+        for b, M in got.items():
+            np.testing.assert_array_equal(M, M.T)
+            assert np.linalg.eigvalsh(M).min() > 0, b
+        off = np.abs(S - np.diag(np.diag(S))).max() / np.abs(S).max()
+        assert (off > 1e-3) if p[0] != 0 else (off < 1e-15)
+
+
+def test_belief_graphs_are_cached_per_camera_and_belief(cam):
+    g = {b: camera_graphs(cam, b) for b in BELIEFS}
+    assert camera_graphs(cam) is g["stereo"] and camera_graphs(cam, belief="stereo") is g["stereo"]
+    assert len({id(v) for v in g.values()}) == len(BELIEFS)
+    assert all(v.belief == b for b, v in g.items())
+    # the true model's Function names are unchanged (the compile cache's libraries of the stereo model stay valid)
+    assert g["stereo"].h["trace"].name() == "h_trace" and g["isotropic"].h["trace"].name() == "h_trace_isotropic"
+    p, R = np.array([0.3, -0.2, 2.0]), exp_so3(np.array([0.1, 0.2, -0.3]))
+    for b in BELIEFS:
+        want = R @ np.array(sx_sigma_belief_dm(cam, p, b)) @ R.T
+        np.testing.assert_allclose(np.array(g[b].covariance(p, R)), want, rtol=1e-12, atol=1e-14 * np.abs(want).max())
+    with pytest.raises(ValueError, match="unknown belief 'correlated'"):
+        camera_graphs(cam, "correlated")
+    with pytest.raises(ValueError, match="unknown belief"):
+        sx_sigma_belief(cam, ca.SX.sym("p", 3), "diagonal")
+
+
+def sx_sigma_belief_dm(cam, p, belief):
+    """``sx_sigma_belief`` evaluated at a numeric p."""
+    q = ca.SX.sym("p", 3)
+    return ca.Function("S", [q], [sx_sigma_belief(cam, q, belief)])(p)
