@@ -5,7 +5,9 @@ Each frame (Freundlich, Mordohai and Zavlanos, IEEE CDC 2013, Sections III-IV):
 1. **Objective.** Supremum (5) or centroid (6) from the predicted targets: the prior covariance A
    and the world point ``x̂_o`` the view is planned for.
 2. **Relative next best view** (10)-(12) from ``p_start = R_kᵀ (x̂_o - r_k)`` along a path of length
-   ``max_travel`` (:func:`~mnbv_opt.model.relative.next_best_view`, A rotated by ``R_k``).
+   ``max_travel`` (:func:`~mnbv_opt.model.relative.next_best_view`, A rotated by ``R_k``), with the
+   measurement covariance Σ(p) of ``options.belief`` (the true stereo model unless a baseline of
+   :mod:`mnbv_opt.planners.beliefs` believes otherwise; the only stage that uses it).
 3. **Realization** of the view ``p_o`` keeping every kept target in view with the frame's safety
    margin m: by the paper's barrier gradient flow (default) with the frame's travel limit, until
    the view is realized or the travel is spent (:meth:`FlowOptions.for_frames
@@ -45,7 +47,7 @@ import numpy as np
 from mnbv_opt.errors import InputError, SolverError
 from mnbv_opt.model.objectives import OBJECTIVES, objective_prior
 from mnbv_opt.model.relative import next_best_view
-from mnbv_opt.model.symbolic import CRITERIA
+from mnbv_opt.model.symbolic import BELIEFS, CRITERIA
 from mnbv_opt.planners.base import Frame, Plan, Planner, register
 from mnbv_opt.realize.flow_graph import flow_end, flow_runner
 from mnbv_opt.realize.options import FRAME_STOPS, GAIN, RHO, FlowOptions, NLPOptions, frame_stop_settings
@@ -79,6 +81,12 @@ class MNBVOptions:
         target at the mean position with the mean covariance.
     criterion : {"trace", "det", "max_eig"}
         The criterion of the fused covariance in (10) (the paper's: the trace).
+    belief : {"stereo", "independent", "isotropic"}
+        The measurement covariance Σ(p) the relative next best view (stage 2) believes in
+        (:data:`~mnbv_opt.model.symbolic.BELIEFS`): the paper's stereo ``J Q Jᵀ`` (the true model),
+        its diagonal ``diag(J Q Jᵀ)`` (range and bearing errors believed independent), or
+        ``σ_z(z)² I`` with ``σ_z(z) = σ z²/(f b)``. The objective, the realization and the filter
+        keep the true model.
     realization : {"flow", "nlp"}
         The paper's barrier gradient flow or the Ipopt NLP with hard field-of-view constraints.
     rho, gain : float
@@ -97,6 +105,7 @@ class MNBVOptions:
 
     objective: str = "supremum"
     criterion: str = "trace"
+    belief: str = "stereo"
     realization: str = "flow"
     rho: float = RHO
     gain: float = GAIN
@@ -109,6 +118,8 @@ class MNBVOptions:
             raise InputError(f"unknown objective {self.objective!r}; expected one of {', '.join(OBJECTIVES)}")
         if self.criterion not in CRITERIA:
             raise InputError(f"unknown criterion {self.criterion!r}; expected one of {', '.join(CRITERIA)}")
+        if self.belief not in BELIEFS:
+            raise InputError(f"unknown belief {self.belief!r}; expected one of {', '.join(BELIEFS)}")
         object.__setattr__(self, "realization", realization_name(self.realization))
         for k in ("rho", "gain", "nbv_tol"):
             v = getattr(self, k)
@@ -134,7 +145,7 @@ class MNBVOptions:
 
     @classmethod
     def from_table(cls, t, base: MNBVOptions | None = None) -> MNBVOptions:
-        """Read ``objective``, ``criterion``, ``realization`` (or ``realize``), ``rho``, ``gain``,
+        """Read ``objective``, ``criterion``, ``belief``, ``realization`` (or ``realize``), ``rho``, ``gain``,
         ``nbv_tol``, ``frame_stop`` and the sub-tables ``[flow]`` (or ``[barrier]``) and ``[nlp]`` of a
         TOML table. ``frame_stop`` (one of :data:`~mnbv_opt.realize.options.FRAME_STOPS`) sets the
         flow's stop settings; keys of ``[flow]`` then change the flow on top of it."""
@@ -143,7 +154,7 @@ class MNBVOptions:
         if t.has("frame_stop"):
             name = t.string("frame_stop", choices=tuple(FRAME_STOPS))
             base = replace(base, flow=base.flow.with_(**frame_stop_settings(name)))
-        for k in ("objective", "criterion"):
+        for k in ("objective", "criterion", "belief"):
             if t.has(k):
                 kw[k] = t.string(k)
         for key in ("realization", "realize"):
@@ -184,7 +195,7 @@ class MNBVPlanner(Planner):
     # ------------------------------------------------------------------------------- stages
     def next_view(self, frame: Frame):
         """Stages 1-2: ``(prior, p_start, view)``; view None when there is none (objective behind
-        the camera, or the relative step failed)."""
+        the camera, or the relative step failed). Only stage 2 uses ``options.belief``."""
         o = self.options
         r, R, P = frame.position, frame.rotation, frame.predicted
         prior = objective_prior(o.objective, P.x[:, :3], P.P[:, :3, :3])
@@ -193,7 +204,7 @@ class MNBVPlanner(Planner):
         if p_start[2] > 0:
             try:
                 view = next_best_view(frame.camera, prior.covariance, p_start, R, frame.max_travel, o.criterion,
-                                      tol=o.nbv_tol).position
+                                      tol=o.nbv_tol, belief=o.belief).position
             except (InputError, SolverError):
                 view = None
         return prior, p_start, view

@@ -1,6 +1,8 @@
 """The paper's planner: its options read from files, and its frame equal to the public, checked calls
 (objective, relative next best view, realize_flow / realize_nlp on a RealizationSpec)."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -31,6 +33,32 @@ def test_options_from_a_table_with_aliases():
         MNBVOptions(objective="best")
     with pytest.raises(InputError, match="planner 'mnbv' takes MNBVOptions"):
         MNBVPlanner(FRAMES[0].camera, FlowOptions())
+
+
+def test_the_belief_option():
+    """``belief`` is read from the table and checked (one line), and only the relative next best view
+    uses it: the same objective and prior, the view of next_best_view with that belief."""
+    assert MNBVOptions().belief == "stereo"
+    assert MNBVOptions.from_table(Table({"belief": "isotropic", "rho": 1e-3}, "f [planner]")).belief == "isotropic"
+    for bad, where in ((lambda: MNBVOptions(belief="gaussian"), ""),
+                       (lambda: MNBVOptions.from_table(Table({"belief": "gaussian"}, "f [planner]")), "f [planner]: ")):
+        with pytest.raises(InputError, match="^" + re.escape(where) + "unknown belief 'gaussian'; expected one of "
+                                             "stereo, independent, isotropic$"):
+            bad()
+    with pytest.raises(InputError, match="f \\[planner\\]: 'belief' must be a string"):
+        MNBVOptions.from_table(Table({"belief": 3}, "f [planner]"))
+    frame = FRAMES[0]
+    views = {}
+    for belief in ("stereo", "independent", "isotropic"):
+        prior, p_start, views[belief] = make_planner("mnbv", frame.camera, MNBVOptions(belief=belief)).next_view(frame)
+        ref = objective_prior("supremum", frame.positions, frame.covariances)
+        assert prior.target == ref.target
+        np.testing.assert_array_equal(prior.covariance, ref.covariance)
+        want = next_best_view(frame.camera, prior.covariance, p_start, frame.rotation, frame.max_travel, "trace",
+                              tol=MNBVOptions().nbv_tol, belief=belief).position
+        np.testing.assert_array_equal(views[belief], want)
+    assert np.linalg.norm(views["independent"] - views["stereo"]) > 1e-4
+    assert np.linalg.norm(views["isotropic"] - views["stereo"]) > 1e-4
 
 
 @pytest.mark.parametrize("objective", ["supremum", "centroid"])
