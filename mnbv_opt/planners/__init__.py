@@ -5,7 +5,12 @@ Registered planners (``[planner] kind = ...`` in files, ``--planner`` on the com
 - ``"mnbv"`` — :class:`~mnbv_opt.planners.mnbv.MNBVPlanner`, the paper's method: objective →
   relative next best view → realization by the barrier flow or the Ipopt NLP;
 - ``"static"`` — :class:`~mnbv_opt.planners.static.StaticPlanner`, a baseline: the camera keeps its
-  start position and only turns toward the targets' predicted centroid.
+  start position and only turns toward the targets' predicted centroid;
+- ``"independent"`` — :class:`~mnbv_opt.planners.beliefs.IndependentPlanner`, a baseline: the paper's
+  planner believing range and bearing errors independent (the diagonal of ``J Q Jᵀ``) in its relative
+  next best view;
+- ``"isotropic"`` — :class:`~mnbv_opt.planners.beliefs.IsotropicPlanner`, a baseline: the paper's
+  planner believing isotropic noise ``σ_z(z)² I``, ``σ_z = σ z²/(f b)``, in its relative next best view.
 
 To add one: a new file here with a :class:`~mnbv_opt.planners.base.Planner` subclass decorated with
 :func:`~mnbv_opt.planners.base.register`, and its module imported below.
@@ -22,8 +27,10 @@ from mnbv_opt.planners.base import (
     planner_class,
     register,
 )
+from mnbv_opt.planners.beliefs import IndependentOptions, IndependentPlanner, IsotropicOptions, IsotropicPlanner
 from mnbv_opt.planners.mnbv import MNBVOptions, MNBVPlanner
 from mnbv_opt.planners.static import StaticOptions, StaticPlanner
 
 __all__ = ["Frame", "Plan", "Planner", "PLANNERS", "PLAN_STATUSES", "FRAME_ENDS", "register", "planner_class",
-           "make_planner", "MNBVPlanner", "MNBVOptions", "StaticPlanner", "StaticOptions"]
+           "make_planner", "MNBVPlanner", "MNBVOptions", "StaticPlanner", "StaticOptions", "IndependentPlanner",
+           "IndependentOptions", "IsotropicPlanner", "IsotropicOptions"]

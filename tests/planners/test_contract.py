@@ -16,6 +16,7 @@ from mnbv_opt.io.instances import random_problem
 from mnbv_opt.model.relative import next_best_view
 from mnbv_opt.planners import PLAN_STATUSES, PLANNERS, make_planner
 from mnbv_opt.planners.base import FAILURE_STATUSES
+from mnbv_opt.planners.mnbv import MNBVPlanner
 from mnbv_opt.realize.flow import realize_flow
 from mnbv_opt.realize.nlp import realize_nlp
 
@@ -75,6 +76,9 @@ def test_realization_contract(method, k):
 SCN, FRAMES = planner_frames()
 VARIANTS = [(kind, {}) for kind in sorted(PLANNERS) if kind != "mnbv"]
 VARIANTS += [("mnbv", {"realization": r, "objective": o}) for r in ("flow", "nlp") for o in ("supremum", "centroid")]
+# the paper's planner's subclasses (another belief, ...): their other realization too
+VARIANTS += [(kind, {"realization": "nlp"}) for kind, cls in sorted(PLANNERS.items())
+             if kind != "mnbv" and issubclass(cls, MNBVPlanner) and cls.Options().realization != "nlp"]
 
 
 @pytest.mark.parametrize("kind, changes", VARIANTS, ids=[f"{k}-{'-'.join(c.values())}" for k, c in VARIANTS])
@@ -93,7 +97,7 @@ def test_planner_contract(kind, changes):
         floor = min(frame.margin, 0.5 * s_min)
         assert floor - 1e-15 <= a.margin <= frame.margin + 1e-15
         assert_pose(a.position, a.rotation, frame.camera, frame.positions[frame.keep], floor, frame.position,
-                    frame.max_travel, strict=changes.get("realization") == "flow")
+                    frame.max_travel, strict=getattr(options, "realization", None) == "flow")
         b = make_planner(kind, frame.camera, options).plan(frame)  # a fresh planner: no warm start
         np.testing.assert_array_equal(a.position, b.position)
         np.testing.assert_array_equal(a.rotation, b.rotation)
