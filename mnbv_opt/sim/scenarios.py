@@ -8,7 +8,8 @@ wrong type or a bad value is a one-line :class:`~mnbv_opt.errors.InputError` nam
     [camera]     baseline (m), width (px), fov_deg, pixel_sigma (px), speed (m/s)
     [start]      center [3], radius (m), min_slack (m), max_tries
     [planner]    kind (a registered planner, default "mnbv"), margin_sigmas, margin_floor (m), and the
-                 planner's own options: for "mnbv" criterion, rho, gain, nbv_tol, realization
+                 planner's own options: for "mnbv" (and its baselines "independent", "isotropic")
+                 criterion, belief ("stereo" | "independent" | "isotropic"), rho, gain, nbv_tol, realization
                  ("flow" | "nlp"; alias key realize), frame_stop ("view_tol" | "floor" | "balance"),
                  [planner.flow] (alias [planner.barrier]), [planner.nlp] with [planner.nlp.ipopt]
     [filter]     process_noise ("jerk" | "wiener"), q, velocity_std (m/s), acceleration_std (m/s²)
