@@ -4,10 +4,10 @@ The SX builders (``sx_*``) are pure functions from SX expressions to SX expressi
 triangulation (1), its Jacobian, the covariance (7)-(9), the fused covariance of Lemma 2.1 and its
 criteria, relative coordinates (15), the field of view (14)/(17) (from the one definition in
 :mod:`mnbv_opt.geometry`), ψ (13), Rodrigues' formula and the quantized observation.
-:func:`camera_graphs` wraps them in compiled ``casadi.Function`` objects, cached per camera (and per belief of
-the planner about the measurement noise, :data:`BELIEFS`), that the relative next-best-view code and the
-measurement model call. The realization stage builds its own
-graphs from these builders (:mod:`mnbv_opt.realize.barrier`, :mod:`mnbv_opt.realize.nlp`).
+:func:`camera_graphs` wraps them in compiled ``casadi.Function`` objects, cached per camera and per
+belief of the planner about the measurement noise (:data:`BELIEFS`), that the relative next-best-view
+code and the measurement model call. The realization stage builds its own graphs from these builders
+(:mod:`mnbv_opt.realize.barrier`, :mod:`mnbv_opt.realize.nlp`).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from mnbv_opt.model.camera import StereoCamera
 
 CRITERIA = ("trace", "det", "max_eig")
 #: what the planner's relative next best view believes the measurement covariance to be (docs/model.md,
-#: "Beliefs"): the true stereo ``J Q Jᵀ``, its diagonal, or an isotropic range-dependent ``σ_z(z)² I``
+#: "Beyond the paper"): the true stereo ``J Q Jᵀ``, its diagonal, or an isotropic range-dependent ``σ_z(z)² I``
 BELIEFS = ("stereo", "independent", "isotropic")
 
 
