@@ -7,7 +7,12 @@ Registered planners (``[planner] kind = ...`` in files, ``--planner`` on the com
 - baselines that move by a rule and look at the kept targets' predicted centroid
   (:mod:`mnbv_opt.planners.looking`): ``"static"`` (keeps its start position and only turns),
   ``"orbit"`` (circles the centroid at the start range), ``"approach"`` (closes in as far as the
-  margin allows), ``"random"`` (a seeded random move of the full travel).
+  margin allows, then holds), ``"random"`` (a seeded random move of the full travel);
+- ``"independent"`` — :class:`~mnbv_opt.planners.beliefs.IndependentPlanner`, a baseline: the paper's
+  planner believing range and bearing errors independent (the diagonal of ``J Q Jᵀ``) in its relative
+  next best view;
+- ``"isotropic"`` — :class:`~mnbv_opt.planners.beliefs.IsotropicPlanner`, a baseline: the paper's
+  planner believing isotropic noise ``σ_z(z)² I``, ``σ_z = σ z²/(f b)``, in its relative next best view.
 
 To add one: a new file here with a :class:`~mnbv_opt.planners.base.Planner` subclass decorated with
 :func:`~mnbv_opt.planners.base.register`, and its module imported below.
@@ -25,6 +30,7 @@ from mnbv_opt.planners.base import (
     planner_class,
     register,
 )
+from mnbv_opt.planners.beliefs import IndependentOptions, IndependentPlanner, IsotropicOptions, IsotropicPlanner
 from mnbv_opt.planners.mnbv import MNBVOptions, MNBVPlanner
 from mnbv_opt.planners.orbit import OrbitOptions, OrbitPlanner
 from mnbv_opt.planners.random_walk import RandomOptions, RandomPlanner
@@ -32,4 +38,5 @@ from mnbv_opt.planners.static import StaticOptions, StaticPlanner
 
 __all__ = ["Frame", "Plan", "Planner", "PLANNERS", "PLAN_STATUSES", "FRAME_ENDS", "register", "planner_class",
            "make_planner", "MNBVPlanner", "MNBVOptions", "StaticPlanner", "StaticOptions",
-           "OrbitPlanner", "OrbitOptions", "ApproachPlanner", "ApproachOptions", "RandomPlanner", "RandomOptions"]
+           "OrbitPlanner", "OrbitOptions", "ApproachPlanner", "ApproachOptions", "RandomPlanner", "RandomOptions",
+           "IndependentPlanner", "IndependentOptions", "IsotropicPlanner", "IsotropicOptions"]
