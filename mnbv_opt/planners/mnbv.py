@@ -242,18 +242,19 @@ class MNBVPlanner(Planner):
         mask = None if every else keep
         with run.lock:
             s, _ = run.solve(X, view=view, objective=x_o, position=r, rotation=R, rho=o.rho, gain=o.gain, margin=m,
-                             travel=frame.max_travel, options=o.flow, dt0=dt0, mask=mask, floor_margin=frame.margin)
+                             travel=frame.max_travel, turn=frame.max_turn, options=o.flow, dt0=dt0, mask=mask,
+                             floor_margin=frame.margin)
             if s is None:  # the start is not clearly inside the margin: check it as realize_flow does
                 RealizationSpec(frame.camera, r, R, X if every else X[keep], x_o, view,
                                 rho=o.rho, gain=o.gain, margin=m).check_start()
                 s, _ = run.solve(X, view=view, objective=x_o, position=r, rotation=R, rho=o.rho, gain=o.gain,
-                                 margin=m, travel=frame.max_travel, options=o.flow, dt0=dt0, mask=mask, checked=True,
-                                 floor_margin=frame.margin)
+                                 margin=m, travel=frame.max_travel, turn=frame.max_turn, options=o.flow, dt0=dt0,
+                                 mask=mask, checked=True, floor_margin=frame.margin)
         end = flow_end(s)
         if not end.feasible(m):
             return r, R, "realization_failed", m, end.iterations, "realization_failed", 0.0, 0.0
         self._dt = end.dt
-        status = end.status if end.status in ("converged", "travel_limit") else "max_iter"
+        status = end.status if end.status in ("converged", "travel_limit", "turn_limit") else "max_iter"
         return (end.position, end.rotation, status, m, end.iterations, end.frame_end, end.path_length,
                 math.degrees(end.turn))
 

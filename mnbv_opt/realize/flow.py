@@ -26,9 +26,13 @@ its error estimate is within ``step_tol``. The squared φ of (17) are positive a
 region behind the camera, so ``φ > 0`` alone would let a large step jump there (:mod:`mnbv_opt.geometry`). A
 rejected step keeps the pose and shrinks Δt; an accepted one sets the next Δt from the error model.
 With a travel limit a step's translation is capped (the same step, shortened) so that the camera
-path never exceeds it.
+path never exceeds it; likewise with a rotation limit the step is shortened so that the rotation
+angles of the accepted steps, summed, never exceed it (the step scaled by the smaller of the two
+factors). The sum bounds the angle of ``R_startᵀ R_end`` (the triangle inequality of the geodesic
+distance on SO(3)), so the end pose is within the limit however the path turns.
 
-**Stops.** Gradient norm, decrease of ψ̂ below ``psi_tol``, ``max_iter``, the travel limit, ψ below
+**Stops.** Gradient norm, decrease of ψ̂ below ``psi_tol``, ``max_iter``, the travel limit, the
+rotation limit, ψ below
 ``view_tol`` (the view realized), and two for "the view realized as closely as the barrier allows":
 *balance* (default): for 20 accepted steps in a row the flow has changed ψ at less than
 ``balance_tol`` (5 %) of the rate ψ alone would, ψ̂'s translational gradient has been at most half
@@ -91,12 +95,12 @@ def realize_flow(spec: RealizationSpec, options: FlowOptions | None = None, *, r
         Also return the traces along the path (see ``extra``).
     **overrides
         Fields of :class:`~mnbv_opt.realize.options.FlowOptions` to change for this call, e.g.
-        ``max_travel=1/30`` or ``balance_tol=0`` (validated like the options).
+        ``max_travel=1/30``, ``max_turn=math.radians(1)`` or ``balance_tol=0`` (validated like the options).
 
     Returns
     -------
     Realization
-        ``method = "flow"``, status ``"converged"``, ``"travel_limit"`` or ``"max_iter"``;
+        ``method = "flow"``, status ``"converged"``, ``"travel_limit"``, ``"turn_limit"`` or ``"max_iter"``;
         ``success`` is True when the flow stopped normally (not at ``max_iter``) at a feasible
         pose (feasible always, by construction: the start is checked and every accepted step keeps
         every target in view). ``extra`` holds
@@ -105,7 +109,7 @@ def realize_flow(spec: RealizationSpec, options: FlowOptions | None = None, *, r
         ``grad_norm``, ``dt`` (the last Δt, a good ``dt0`` for a warm start),
         ``accepted``, ``rejected``, ``stop`` (why it stopped), ``build_seconds`` (0 when the graphs
         were cached) and, with ``record=True``, per accepted step (index 0 is the start)
-        ``trace_psi_hat``, ``trace_psi``, ``trace_margin``, ``trace_path`` (k+1,),
+        ``trace_psi_hat``, ``trace_psi``, ``trace_margin``, ``trace_path``, ``trace_turn`` (k+1,),
         ``trace_position`` (k+1, 3) and ``trace_rotation`` (k+1, 3, 3).
 
     Raises
@@ -119,10 +123,11 @@ def realize_flow(spec: RealizationSpec, options: FlowOptions | None = None, *, r
         raise InputError("the barrier flow needs a start inside its safety margin (spec.restoring is set)")
     opts = (DEFAULT_OPTIONS if options is None else options).with_(**overrides)
     travel = NO_LIMIT if opts.max_travel is None else opts.max_travel
+    turn = NO_LIMIT if opts.max_turn is None else opts.max_turn
     run = flow_runner(spec.camera, spec.n, opts.chunk, opts.native)
     kw = dict(view=spec.view, objective=spec.objective, position=spec.position, rotation=spec.rotation,
-              rho=spec.rho, gain=spec.gain, margin=spec.margin, travel=travel, options=opts, dt0=opts.dt0,
-              record=record)
+              rho=spec.rho, gain=spec.gain, margin=spec.margin, travel=travel, turn=turn, options=opts,
+              dt0=opts.dt0, record=record)
     with run.lock:
         built = run.calls == 0
         s, traces = run.solve(spec.targets, **kw)
@@ -157,6 +162,7 @@ def realize_flow(spec: RealizationSpec, options: FlowOptions | None = None, *, r
             trace_psi=T[:, STATE["psi"]].copy(),
             trace_margin=T[:, STATE["margin"]].copy(),
             trace_path=T[:, STATE["path"]].copy(),
+            trace_turn=T[:, STATE["turn"]].copy(),
             trace_position=T[:, STATE["r"]].copy(),
             trace_rotation=T[:, STATE["R"]].reshape(-1, 3, 3).transpose(0, 2, 1).copy(),
         )

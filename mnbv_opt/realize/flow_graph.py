@@ -4,13 +4,13 @@ steps, and the runner that calls them through zero-copy buffers.
 :func:`mnbv_opt.realize.flow.realize_flow` is the public call; this module is its engine (and the
 hybrid loop's, through :meth:`FlowRunner.solve`). One complete controlled step (the W-step,
 Rodrigues, barrier value and gradients at the candidate, error estimate, acceptance test, Δt
-adaptation, travel accounting, stopping tests) is one CasADi graph, built once per
+adaptation, travel and turn accounting, stopping tests) is one CasADi graph, built once per
 ``(camera, n)``: SX for small n; for large n an MX graph around the per-target kernel mapped over
 the targets (:func:`mnbv_opt.realize.barrier.barrier_graphs`), so its size does not grow with n. A
 chunk of N steps is one Function — N/4 calls of 4 inlined steps compiled to C by
 :mod:`mnbv_opt.compiled` (or, without a compiler, the N steps unrolled in SX for CasADi's virtual
 machine) — called through ``Function.buffer()``; Python only tests the status between chunks. All
-instance data (targets, ``p_o``, ``x̂_o``, ρ, K, margin, travel, the options' stop vector) are
+instance data (targets, ``p_o``, ``x̂_o``, ρ, K, margin, travel, turn, the options' stop vector) are
 inputs, so the Functions are reused across instances. The state (one column of a chunk's output) is
 laid out as in :data:`STATE`; a stopped state passes through the remaining steps of its chunk
 unchanged.
@@ -58,7 +58,8 @@ STATE = {
     "psi_ref": 28,  # ψ at the last accepted step that decreased it by more than stall_rtol
     "stall": 29,  # accepted steps since then
     "balance": 30,  # accepted steps in a row at which the barrier held ψ (see :func:`balance_ratio`)
-    "turn": 31,  # rotation angle Σ|δθ| over accepted steps, rad (the rotation's path, as "path" is the position's)
+    "turn": 31,  # rotation angle Σ|δθ| over accepted steps, rad (the rotation's path, as "path" is the position's;
+    #              capped by max_turn as "path" is by max_travel)
     "floor": 32,  # ψ's floor at the current pose, |∇_r ψ̂ - ∇_r ψ|² / 4 (see :func:`psi_floor`), m²
 }
 NX = 33
@@ -68,7 +69,7 @@ _I_MARGIN, _I_STATUS, _I_ACC = I_MARGIN, I_STATUS, STATE["last_accepted"]
 
 #: status codes of the state vector and their names in :class:`Realization`.
 STATUS = {1: "converged", 2: "converged", 3: "travel_limit", 4: "max_iter", 5: "converged", 6: "converged",
-          7: "converged", 8: "converged"}
+          7: "converged", 8: "converged", 9: "turn_limit"}
 STATUS_DETAIL = {
     1: "gradient norm below grad_tol",
     2: "change of the barrier objective below psi_tol",
@@ -78,22 +79,30 @@ STATUS_DETAIL = {
     6: "stalled: neither psi nor psi_hat improving (view realized as closely as the barrier allows)",
     7: "balanced: the barrier holds psi at its floor (view realized as closely as the barrier allows)",
     8: "psi within floor_factor of its floor (view realized as closely as the barrier allows)",
+    9: "camera rotation reached max_turn",
 }
 #: how a run of the flow ended, in the words of a frame's end (:data:`mnbv_opt.planners.base.FRAME_ENDS`):
 #: the view reached (ψ below view_tol), ψ at the barrier's floor (the floor, balance or stall stop),
-#: the flow at rest before either (gradient or ψ̂'s decrease below tolerance), the travel limit, max_iter
+#: the flow at rest before either (gradient or ψ̂'s decrease below tolerance), the travel limit, max_iter,
+#: the rotation limit
 FRAME_END = {1: "at_rest", 2: "at_rest", 3: "travel_limit", 4: "max_iter", 5: "view_reached", 6: "at_floor",
-             7: "at_floor", 8: "at_floor"}
+             7: "at_floor", 8: "at_floor", 9: "turn_limit"}
 
 # parameter vector after the 3n target coordinates
 #: (floor_margin: the smallest signed slack at which the floor stop may call the view realized, m; the
-#: hybrid loop's safety margin, which its flow's acceptance margin may be below while it restores it)
-PAR = ("p_o", "x_o", "rho", "gain", "margin", "max_travel", "floor_margin", *STOP_PARAMETERS)
+#: hybrid loop's safety margin, which its flow's acceptance margin may be below while it restores it;
+#: max_turn: the cap on the rotation angle Σ|δθ| along the path, rad, as max_travel is on the path length)
+PAR = ("p_o", "x_o", "rho", "gain", "margin", "max_travel", "max_turn", "floor_margin", *STOP_PARAMETERS)
 NPAR = len(PAR) + 4  # p_o and x_o are 3-vectors
+#: the index of each scalar of PAR in the scalar parameters (after the 3n targets and the n mask slots)
+Q = {name: 6 + k for k, name in enumerate(PAR[2:])}
+_Q_RHO, _Q_GAIN, _Q_MARGIN, _Q_TRAVEL, _Q_TURN, _Q_FLOOR = (Q[k] for k in ("rho", "gain", "margin", "max_travel",
+                                                                          "max_turn", "floor_margin"))
+_Q_STOPS = Q[STOP_PARAMETERS[0]]
 
 #: largest chunk (steps per CasADi call); :func:`default_chunk` shortens it for many targets.
 CHUNK = 32
-NO_LIMIT = 1e300  # stands for "no travel limit" inside the graph
+NO_LIMIT = 1e300  # stands for "no travel limit" and "no turn limit" inside the graph
 #: the balance stop (:attr:`FlowOptions.balance_tol <mnbv_opt.realize.options.FlowOptions>`) counts
 #: a step only where ``|∇_r ψ̂| <= BALANCE_PULL |∇_r ψ|`` (the barrier holds ψ; see :func:`balance_ratio`) ...
 BALANCE_PULL = 0.5
@@ -143,15 +152,16 @@ def psi_floor(r, R, p_o, x_o, g_r):
 def _scalars(q):
     """Name the scalar parameters (after the targets): ``p_o``, ``x_o`` and the entries of PAR."""
     out = {"p_o": q[0:3], "x_o": q[3:6]}
-    for k, name in enumerate(PAR[2:]):
-        out[name] = q[6 + k]
+    for name, k in Q.items():
+        out[name] = q[k]
     return out
 
 
 def _build_pieces() -> tuple[ca.Function, ca.Function]:
     """The two target-independent SX halves of one controlled step (see :func:`_build_step`):
 
-    ``propose(s, q) -> (r_c, vec R_c, dt_eff, capped, attempt, turn)`` (``turn``: the step's rotation angle) and
+    ``propose(s, q) -> (r_c, vec R_c, dt_eff, capped, attempt, turn)`` (``capped``: 0, or 1 for a step shortened
+    to the travel left, 2 to the turn left; ``turn``: the step's rotation angle) and
     ``decide(s, q, dt_eff, capped, attempt, turn, r_c, vec R_c, psi_hat_c, psi_c, margin_c, g_c, w_c) -> s_next``,
     where ``q`` are the :data:`NPAR` scalar parameters and the ``*_c`` values come from the barrier core at the
     candidate pose.
@@ -176,19 +186,29 @@ def _build_pieces() -> tuple[ca.Function, ca.Function]:
     hit_iter = it >= P["max_iter"]
     remaining = P["max_travel"] - path
     no_travel = remaining <= 0
+    turn_left = P["max_turn"] - s[STATE["turn"]]
+    no_turn = turn_left <= 0
     stop_now = ca.logic_or(ca.logic_or(ca.logic_or(conv_g, realized), ca.logic_or(stalled, balanced)),
-                           ca.logic_or(ca.logic_or(hit_iter, no_travel), at_floor))
+                           ca.logic_or(ca.logic_or(hit_iter, ca.logic_or(no_travel, no_turn)), at_floor))
     attempt = ca.logic_and(running, ca.logic_not(stop_now))
-    # 2.-3. the linearly implicit step of the flow (20) and the travel cap (the same step, shortened)
+    # 2.-3. the linearly implicit step of the flow (20) and the travel and turn caps (the same step,
+    # shortened: scale = min(travel's scale, turn's scale)). Without a turn limit (NO_LIMIT) the turn
+    # never caps and the scale is the travel's own value, so the step is bit for bit the travel-only one.
     d_r, d_t = sx_w_step(r, R, P["p_o"], P["x_o"], K, dt, K * g_r, w)
     len_r = ca.norm_2(d_r)
-    capped = len_r > remaining
-    scale = ca.if_else(capped, remaining / ca.fmax(len_r, 1e-300), 1.0)
+    capped_r = len_r > remaining
+    scale_r = ca.if_else(capped_r, remaining / ca.fmax(len_r, 1e-300), 1.0)
+    len_t = ca.norm_2(d_t)  # the step's rotation angle (|Log Exp(d_t)| = |d_t| below π)
+    capped_t = len_t > turn_left
+    scale_t = ca.if_else(capped_t, turn_left / ca.fmax(len_t, 1e-300), 1.0)
+    by_turn = ca.logic_and(capped_t, scale_t < scale_r)
+    scale = ca.if_else(by_turn, scale_t, scale_r)
+    capped = ca.if_else(by_turn, 2, capped_r)
     dt_eff = scale * dt  # the step's flow time, to first order
     r_c = r + scale * d_r
     R_c = ca.mtimes(R, sx_exp_so3(scale * d_t))
     propose = ca.Function(
-        "flow_propose", [s, q], [r_c, ca.vec(R_c), dt_eff, capped, attempt, scale * ca.norm_2(d_t)],
+        "flow_propose", [s, q], [r_c, ca.vec(R_c), dt_eff, capped, attempt, scale * len_t],
         ["s", "q"], ["r_c", "R_c", "dt_eff", "capped", "attempt", "turn"],
     )
 
@@ -220,13 +240,13 @@ def _build_pieces() -> tuple[ca.Function, ca.Function]:
     # 6. status
     st_attempt = ca.if_else(
         accept,
-        ca.if_else(capped, 3, ca.if_else(dec < P["psi_tol"], 2, 0)),
+        ca.if_else(capped, ca.if_else(capped == 2, 9, 3), ca.if_else(dec < P["psi_tol"], 2, 0)),
         ca.if_else(pred_next < P["psi_tol"], 2, 0),
     )
     st_new = ca.if_else(
         ca.logic_not(running), status,
         ca.if_else(conv_g, 1, ca.if_else(realized, 5, ca.if_else(at_floor, 8, ca.if_else(balanced, 7, ca.if_else(
-            stalled, 6, ca.if_else(hit_iter, 4, ca.if_else(no_travel, 3, st_attempt))))))),
+            stalled, 6, ca.if_else(hit_iter, 4, ca.if_else(no_travel, 3, ca.if_else(no_turn, 9, st_attempt)))))))),
     )
 
     def pick(new, old):
@@ -259,12 +279,13 @@ def _build_pieces() -> tuple[ca.Function, ca.Function]:
 def _build_step(cam: StereoCamera, n: int, masked: bool = False) -> tuple[ca.Function, ca.Function]:
     """The Functions ``init(pose (12), dt0, par) -> state`` and ``step(state, par) -> state``.
 
-    ``par`` is ``[vec X (3n); mask (n); p_o; x_o; rho, K, margin, max_travel, floor_margin, *STOP_PARAMETERS]``
-    (:data:`PAR`). One ``step`` is one controlled step of the discretized flow (20):
+    ``par`` is ``[vec X (3n); mask (n); p_o; x_o; rho, K, margin, max_travel, max_turn, floor_margin,
+    *STOP_PARAMETERS]`` (:data:`PAR`). One ``step`` is one controlled step of the discretized flow (20):
       1. stop tests at the current pose: gradient norm < grad_tol, ψ < view_tol, ψ within
          floor_factor of its floor (:func:`psi_floor`), the balance and stall counters, steps ≥
-         max_iter, no travel left;
-      2. ``Δt_eff = min(Δt, remaining travel / (K |∇_r ψ̂|))`` (the travel cap; the direction is kept);
+         max_iter, no travel left, no turn left;
+      2. the step (δr, δθ) of Δt scaled by ``min(1, travel left / |δr|, turn left / |δθ|)`` (the
+         travel and turn caps; the direction is kept);
       3. candidate ``r - Δt_eff K ∇_r ψ̂``, ``R Exp(-Δt_eff w)`` with ``∇_R ψ̂ = skew(w)`` (Rodrigues);
       4. ψ̂, ψ, margin and the gradients at the candidate (the barrier core of
          :func:`mnbv_opt.realize.barrier.barrier_graphs`: the closed forms (21)-(25), checked against AD in
@@ -272,7 +293,8 @@ def _build_step(cam: StereoCamera, n: int, masked: bool = False) -> tuple[ca.Fun
       5. accept iff ψ̂ decreases and every signed slack of (14) exceeds the margin; accept → the
          candidate becomes the state, ``Δt ← min(grow Δt, Δt_max)`` (unchanged after a capped step);
          reject → the state is kept, ``Δt ← shrink Δt``;
-      6. status: travel_limit after an accepted capped step; converged when the accepted decrease
+      6. status: travel_limit (turn_limit) after an accepted step capped by the travel (the turn);
+         converged when the accepted decrease
          or, after a rejection, the first-order decrease ``Δt (K|∇_r ψ̂|² + ‖∇_R ψ̂‖_F²)`` of the next
          try is below psi_tol.
     A stopped state (status ≠ 0) passes through unchanged, so a chunk may overrun the stop.
@@ -394,11 +416,14 @@ class FlowRunner:
         self.lock = threading.Lock()
 
     def solve(self, targets, *, view, objective, position, rotation, rho, gain, margin, travel,
-              options: FlowOptions, dt0, record=False, checked=False, mask=None, floor_margin=None):
+              options: FlowOptions, dt0, record=False, checked=False, mask=None, floor_margin=None,
+              turn=NO_LIMIT):
         """Run the flow from ``(position, rotation)`` to its stop; the caller holds :attr:`lock`.
 
         ``options``: the stops and step control (:meth:`FlowOptions.stop_vector`, rewritten only when
-        another options object comes in); ``travel``: the path-length cap (m; :data:`NO_LIMIT` for none). Returns ``(s, traces)``: the final state (a copy) and, with
+        another options object comes in); ``travel``: the path-length cap (m; :data:`NO_LIMIT` for none);
+        ``turn``: the cap on the rotation angle summed along the path (rad; :data:`NO_LIMIT`, or
+        anything not below it, inf included, for none). Returns ``(s, traces)``: the final state (a copy) and, with
         ``record``, the list of the accepted states' rows; ``(None, None)`` when the start's smallest
         signed slack is not clearly above the margin and not ``checked`` (the caller checks the start).
         ``mask`` (n bools; None: all; only for a ``masked`` runner): only these targets enter the
@@ -421,10 +446,11 @@ class FlowRunner:
         q = self.scalars
         q[0:3] = view
         q[3:6] = objective
-        q[6], q[7], q[8], q[9] = rho, gain, margin, travel
-        q[10] = margin if floor_margin is None else floor_margin
+        q[_Q_RHO], q[_Q_GAIN], q[_Q_MARGIN], q[_Q_TRAVEL] = rho, gain, margin, travel
+        q[_Q_TURN] = turn if turn < NO_LIMIT else NO_LIMIT
+        q[_Q_FLOOR] = margin if floor_margin is None else floor_margin
         if options is not self._options:
-            q[11:] = options.stop_vector()
+            q[_Q_STOPS:] = options.stop_vector()
             self._options = options
         self.pose[:3] = position
         self.rotation_view[...] = rotation

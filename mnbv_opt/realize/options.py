@@ -79,6 +79,19 @@ def _check_nonneg(name: str, v) -> float:
     return v
 
 
+def _check_turn(v) -> float | None:
+    """A rotation limit (rad): a number >= 0, None or +inf (no limit, stored as None)."""
+    if v is None:
+        return None
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        raise InputError(f"max_turn must be a number of radians, got {v!r}") from None
+    if f == math.inf:
+        return None
+    return _check_nonneg("max_turn", f)
+
+
 def _check_count(name: str, v, minimum: int = 0) -> int:
     ok = not isinstance(v, bool)
     try:
@@ -125,6 +138,11 @@ class FlowOptions:
     max_travel : float or None
         Cap on the camera's path length (m) of a single realization; None: no cap. The hybrid loop
         passes each frame's own limit instead.
+    max_turn : float or None
+        Cap on the camera's rotation (rad) of a single realization: the rotation angles of the
+        accepted steps summed (which bounds the angle of ``R_startᵀ R_end``); None (or inf): no cap. As
+        with the travel, a step that would exceed it is shortened to end on it and the flow stops
+        there (status ``"turn_limit"``); the hybrid loop passes each frame's own limit instead.
     chunk : int or None
         Steps per compiled call (None: by the target count); it does not change the result.
     native : bool or None
@@ -143,6 +161,7 @@ class FlowOptions:
     step_tol: float = 1e-4
     dt0: float = 0.2
     max_travel: float | None = None
+    max_turn: float | None = None
     chunk: int | None = None
     native: bool | None = None
 
@@ -159,6 +178,7 @@ class FlowOptions:
         set_("dt0", dt0)
         if self.max_travel is not None:
             set_("max_travel", _check_nonneg("max_travel", self.max_travel))
+        set_("max_turn", _check_turn(self.max_turn))
         if self.chunk is not None:
             set_("chunk", _check_count("chunk", self.chunk, 1))
         if self.native is not None and not isinstance(self.native, bool):

@@ -118,3 +118,32 @@ def test_a_failed_warm_nlp_solve_is_repeated_cold(monkeypatch):
     monkeypatch.setattr(MNBVPlanner, "_nlp_step", flaky)
     plan = pl.plan(frames[0])
     assert calls == [False, True] and plan.status in ("converged", "nlp_clipped")
+
+
+#: a rotation limit that binds on the planner frames: 0.1 degree per frame
+TURN = np.radians(0.1)
+
+
+@pytest.mark.parametrize("objective", ["supremum", "centroid"])
+def test_flow_plan_stops_at_the_frames_rotation_limit(objective):
+    """The planner hands the frame's rotation limit to the flow: the same pose, bit for bit, as the
+    public realize_flow with ``max_turn``, ending at the limit (status and frame end turn_limit)."""
+    import dataclasses
+
+    from mnbv_opt.geometry import rotation_angle
+
+    o = MNBVOptions(objective=objective)
+    for frame in (dataclasses.replace(f, max_turn=TURN) for f in FRAMES if f.all_in_view):
+        plan = make_planner("mnbv", frame.camera, o).plan(frame)
+        prior = objective_prior(objective, frame.positions, frame.covariances)
+        start = frame.rotation.T @ (prior.position - frame.position)
+        view = next_best_view(frame.camera, prior.covariance, start, frame.rotation, frame.max_travel, o.criterion,
+                              tol=o.nbv_tol).position
+        spec = RealizationSpec(frame.camera, frame.position, frame.rotation, frame.positions, prior.position, view,
+                               rho=o.rho, gain=o.gain, margin=min(frame.margin, 0.5 * frame.slack.min()))
+        ref = realize_flow(spec, o.flow, max_travel=frame.max_travel, max_turn=TURN)
+        np.testing.assert_array_equal(plan.position, ref.position)
+        np.testing.assert_array_equal(plan.rotation, ref.rotation)
+        assert plan.status == plan.end == ref.status == "turn_limit"
+        assert plan.turn_deg == pytest.approx(0.1, rel=1e-12)
+        assert rotation_angle(frame.rotation, plan.rotation) <= TURN + 1e-12

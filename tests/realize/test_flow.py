@@ -5,7 +5,7 @@ import pytest
 
 from mnbv_opt import InputError, paper_camera
 from mnbv_opt.compiled import compile_enabled
-from mnbv_opt.geometry import exp_so3, look_at_rotation
+from mnbv_opt.geometry import exp_so3, look_at_rotation, rotation_angle
 from mnbv_opt.realize.barrier import BARRIER_INLINE_MAX_N
 from mnbv_opt.realize.flow import barrier_gradient_ad, barrier_gradient_analytic, barrier_value, realize_flow
 from mnbv_opt.realize.flow_graph import BALANCE_PULL, BALANCE_STEPS, NO_LIMIT, flow_runner
@@ -327,6 +327,63 @@ def test_travel_limit():
     assert res0.status == "travel_limit" and np.array_equal(res0.position, spec.position)
 
 
+@pytest.mark.parametrize("make, seed", [(realizable, 4), (binding, 1), (centroid_spec, 3)])
+def test_turn_limit(make, seed):
+    """A binding rotation limit: the flow follows the free flow's path step for step until the step
+    that would pass the limit, which is shortened to end on it, and stops there (turn_limit), every
+    target in view; the free flow turns by more than the limit, and ψ̂ (decreasing along the path)
+    ends no lower than the free flow's."""
+    spec = make(seed)
+    L = 0.0333
+    free = realize_flow(spec, max_travel=L, **NOSTOP, record=True)
+    assert free.status == "travel_limit"
+    limit = 0.3 * rotation_angle(spec.rotation, free.rotation)
+    res = realize_flow(spec, max_travel=L, max_turn=limit, **NOSTOP, record=True)
+    assert res.status == "turn_limit" and res.success and "max_turn" in res.extra["stop"]
+    assert res.extra["turn"] == pytest.approx(limit, rel=1e-12)
+    assert res.extra["turn"] <= limit + 1e-12
+    assert rotation_angle(spec.rotation, res.rotation) <= limit + 1e-12  # Σ|δθ| bounds the end's angle
+    assert np.all(np.diff(res.extra["trace_turn"]) > 0) and res.extra["trace_turn"][-1] == res.extra["turn"]
+    assert res.min_fov_margin > spec.margin and res.extra["path_length"] < L
+    assert res.psi_hat >= free.psi_hat
+    k = len(res.extra["trace_position"]) - 1  # the accepted steps before the shortened one are the free flow's
+    np.testing.assert_array_equal(res.extra["trace_position"][:k], free.extra["trace_position"][:k])
+    np.testing.assert_array_equal(res.extra["trace_rotation"][:k], free.extra["trace_rotation"][:k])
+    assert free.extra["trace_turn"][k] > limit
+    _check_path(spec, res)
+    # zero turn: nothing moves
+    res0 = realize_flow(spec, max_turn=0.0)
+    assert res0.status == "turn_limit" and res0.iterations == 0 and np.array_equal(res0.position, spec.position)
+
+
+@pytest.mark.parametrize("native", [True, False] if compile_enabled() else [False])
+def test_no_turn_limit_is_a_huge_one_bit_for_bit(native):
+    """A limit the flow never reaches gives the flow without a limit exactly (the step's scale is the
+    travel's own value unless the turn caps it), compiled or in the virtual machine."""
+    spec = binding(0)
+    a = realize_flow(spec, max_travel=0.0333, native=native, **NOSTOP, record=True)
+    b = realize_flow(spec, max_travel=0.0333, max_turn=1e3, native=native, **NOSTOP, record=True)
+    c = realize_flow(spec, max_travel=0.0333, max_turn=float("inf"), native=native, **NOSTOP)
+    assert a.status == b.status == "travel_limit" and a.iterations == b.iterations == c.iterations
+    for x in (b, c):
+        np.testing.assert_array_equal(a.position, x.position)
+        np.testing.assert_array_equal(a.rotation, x.rotation)
+        assert a.extra["turn"] == x.extra["turn"] and a.extra["dt"] == x.extra["dt"]
+    np.testing.assert_array_equal(a.extra["trace_rotation"], b.extra["trace_rotation"])
+    assert FlowOptions(max_turn=float("inf")).max_turn is None
+
+
+@pytest.mark.skipif(not compile_enabled(), reason="no C compiler: only the virtual machine path exists")
+def test_turn_limit_native_and_virtual_machine_agree():
+    spec = binding(2)
+    limit = 0.004
+    a = realize_flow(spec, max_travel=0.0333, max_turn=limit, native=True, **NOSTOP)
+    b = realize_flow(spec, max_travel=0.0333, max_turn=limit, native=False, **NOSTOP)
+    assert a.status == b.status == "turn_limit" and a.iterations == b.iterations
+    assert np.abs(a.position - b.position).max() < 1e-10 and np.abs(a.rotation - b.rotation).max() < 1e-10
+    assert max(a.extra["turn"], b.extra["turn"]) <= limit + 1e-12
+
+
 def test_statuses_and_extra():
     spec = centroid_spec(5)
     res = realize_flow(spec, max_iter=50, **NOSTOP)
@@ -536,7 +593,8 @@ def test_infeasible_start_raises_naming_the_target():
         realize_flow(spec2)
 
 
-@pytest.mark.parametrize("bad", [{"max_travel": -1.0}, {"max_travel": float("nan")}, {"max_iter": -3},
+@pytest.mark.parametrize("bad", [{"max_travel": -1.0}, {"max_travel": float("nan")}, {"max_turn": -0.1},
+                                 {"max_turn": float("nan")}, {"max_turn": "x"}, {"max_iter": -3},
                                  {"max_iter": float("inf")}, {"dt0": 0.0}, {"grad_tol": -1.0}, {"chunk": 0},
                                  {"view_tol": -1.0}])
 def test_bad_options(bad):

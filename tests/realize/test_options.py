@@ -30,6 +30,8 @@ def test_frozen_with_defaults():
     ({"step_tol": float("nan")}, "step_tol must be a finite number"),
     ({"dt0": 0.0}, "dt0 must be positive"),
     ({"max_travel": float("inf")}, "max_travel must be a finite number"),
+    ({"max_turn": -1.0}, "max_turn must be a finite number >= 0"),
+    ({"max_turn": "fast"}, "max_turn must be a number of radians"),
     ({"chunk": 0}, "chunk must be an integer >= 1"),
     ({"native": "yes"}, "native must be"),
     ({"balance_tol": "x"}, "balance_tol must be a number"),
@@ -62,6 +64,9 @@ def test_flow_options_from_table():
         FlowOptions.from_table(Table({"max_iter": 1.5}, "f [planner.flow]"))
     base = FlowOptions.for_frames()
     assert FlowOptions.from_table(Table({"step_tol": 1e-5}, "t"), base) == base.with_(step_tol=1e-5)
+    assert FlowOptions.from_table(Table({"max_turn": 0.01}, "t")).max_turn == 0.01
+    with pytest.raises(InputError, match="'max_turn' must be >= 0"):
+        FlowOptions.from_table(Table({"max_turn": -0.01}, "f [planner.flow]"))
 
 
 def test_nlp_options():
