@@ -19,6 +19,13 @@ Each frame (Freundlich, Mordohai and Zavlanos, IEEE CDC 2013, Sections III-IV):
    limit, and a pose clipped against the solver's tolerance is ``nlp_clipped``. The frame stop does
    not change the NLP.
 
+   The frame's rotation limit (:attr:`~mnbv_opt.planners.base.Frame.max_turn`, none by default) is
+   kept as the travel limit is: the flow's steps are shortened so that their rotation angles, summed,
+   never exceed it, and the flow stops when it is used up (status and frame end ``turn_limit``); the
+   NLP has it as the constraint ``tr(R_kᵀ R) >= 1 + 2 cos(max_turn)``, its pose's rotation cut back onto
+   the limit on the geodesic against the solver's tolerance (``nlp_clipped``), and its frame ends at
+   ``turn_limit`` when that constraint is active at the optimum (before the travel's test).
+
 Each plan says how its motion ended (:data:`~mnbv_opt.planners.base.FRAME_ENDS`) and, for the flow,
 the camera's path length and the rotation angle along it.
 
@@ -275,9 +282,9 @@ class MNBVPlanner(Planner):
         return out
 
     def _nlp_step(self, frame: Frame, X, x_o, view, m: float, s_min: float, warm) -> tuple:
-        """One NLP realization within the travel limit (a constraint of the NLP; the clip afterwards
-        only guards against the solver's tolerance)."""
-        from mnbv_opt.realize.nlp import realize_nlp
+        """One NLP realization within the travel and rotation limits (constraints of the NLP; the clip
+        afterwards only guards against the solver's tolerance)."""
+        from mnbv_opt.realize.nlp import TURN_ACTIVE, realize_nlp
 
         o = self.options
         r, R = frame.position, frame.rotation
@@ -286,16 +293,21 @@ class MNBVPlanner(Planner):
         if warm is not None:
             warm = dict(warm)
             warm["x"] = np.concatenate([r, R.ravel(order="F")])  # primal start: the current pose
-        res = realize_nlp(spec, o.nlp, warm=warm, max_travel=frame.max_travel)
+        res = realize_nlp(spec, o.nlp, warm=warm, max_travel=frame.max_travel, max_turn=frame.max_turn)
         if not (res.success and np.all(np.isfinite(res.position))):
             self._warm = None
             return r, R, "realization_failed", m, res.iterations, "realization_failed"
-        r1, R1, t = clip_motion(spec, res.position, res.rotation, frame.max_travel, required=min(m, s_min))
-        status = "converged" if t >= 1.0 else ("nlp_clipped" if t > 0 else "realization_failed")
+        r1, R1, t = clip_motion(spec, res.position, res.rotation, frame.max_travel, required=min(m, s_min),
+                                max_turn=frame.max_turn)
+        clipped = t < 1.0 or not np.array_equal(R1, res.rotation)  # (a rotation cut to the limit is a new matrix)
+        status = "converged" if not clipped else ("nlp_clipped" if t > 0 else "realization_failed")
         end = status
-        if status == "converged":  # the optimum inside the travel limit: the view realized; else the limit binds
+        if status == "converged":  # the optimum inside the limits: the view realized; else a limit binds
             moved = float(np.linalg.norm(r1 - r))
-            end = "travel_limit" if moved >= frame.max_travel * (1 - NLP_TRAVEL_ACTIVE) else "view_reached"
+            if res.extra["turn"] >= frame.max_turn * (1 - TURN_ACTIVE):  # (R1 is the NLP's rotation here)
+                end = "turn_limit"
+            else:
+                end = "travel_limit" if moved >= frame.max_travel * (1 - NLP_TRAVEL_ACTIVE) else "view_reached"
         self._warm = res.extra.get("warm")
         return r1, R1, status, m, res.iterations, end
 

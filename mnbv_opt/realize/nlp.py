@@ -8,10 +8,17 @@ The NLP (the world-frame stage (13)-(19) of the paper, with the barrier replaced
         (RᵀR - I)_{jk} = 0,  1 <= j <= k <= 3                      (6 independent equalities)
         det R >= 0                                                 (rules out reflections)
         g(Rᵀ(x̂_i - r)) >= margin,  i = 1..n                        (14) via (15), 5 per target
+        ‖r - r0‖² <= L²                                            (the travel limit, if any)
+        tr(R0ᵀ R) >= 1 + 2 cos θ_max                               (the rotation limit, if any)
 
 where ``g(p) = ((wz-bf)/(2f) - x, (wz-bf)/(2f) + x, wz/(2f) - y, wz/(2f) + y, z - bf/w)`` is the signed
 field-of-view set (14) written as five smooth inequalities in metres (:func:`sx_fov_linear`). Unlike
 the squared φ of (17) these are negative behind the camera, so the mirrored region is excluded.
+The rotation limit is linear in the nine entries of R: for a rotation, ``tr(R0ᵀ R) = 1 + 2 cos θ``
+with θ the angle of ``R0ᵀ R``, so the bound keeps θ <= θ_max (for θ_max < π; at or above π it is left
+out). Without a limit the solver is built without that row (:class:`~mnbv_opt.realize.nlp_graph.RealizationNLP`:
+the NLP of earlier versions, bit for bit), but the multipliers of a warm start keep the full layout
+(the row's multiplier 0), so warm starts pass between solves with and without a limit.
 
 Design choices
 --------------
@@ -70,13 +77,22 @@ import time
 
 import numpy as np
 
-from mnbv_opt.realize.nlp_graph import RealizationNLP, build_nlp, split_options
+from mnbv_opt.geometry import rotation_angle
+from mnbv_opt.realize.nlp_graph import RealizationNLP, build_nlp, split_options, turn_bound
 from mnbv_opt.realize.options import NLPOptions
 from mnbv_opt.realize.spec import Realization, RealizationSpec
 
 #: independent acceptance check of a returned pose
 ORTHO_TOL = 1e-8
 MARGIN_TOL = 1e-9
+#: the rotation limit's check, on its row tr(R0ᵀ R) >= 1 + 2 cos θ_max (as MARGIN_TOL on the slacks: the
+#: row holds to Ipopt's tolerance, which is up to ~tol / (2 sin θ_max) on the angle itself)
+TURN_TRACE_TOL = 1e-9
+#: the rotation limit counts as active at a solution that turns at least (1 - this) times the limit
+#: (the hybrid loop's frame end turn_limit): an interior-point solution keeps an active row short of
+#: its bound by ~μ/λ, a few 1e-7 of the angle in the tests, and the angle's tolerance grows as
+#: tol / (2 sin θ_max) for small limits
+TURN_ACTIVE = 1e-4
 #: a target counts as on the field-of-view boundary when its slack is within this of the margin (m);
 #: an interior-point solution keeps active slacks at about μ/λ, up to ~1e-5 m for tiny multipliers
 ACTIVE_TOL = 1e-5
@@ -189,8 +205,9 @@ def realize_nlp(spec: RealizationSpec, options: NLPOptions | None = None, *, war
     if its sizes do not fit, e.g. after n changed).
 
     ``options`` (:class:`~mnbv_opt.realize.options.NLPOptions`, default :data:`DEFAULT_OPTIONS`;
-    ``overrides`` change its fields for this call, e.g. ``max_travel=1/30`` or ``ipopt={"max_iter": 50}``):
-    ``motion_weight``, Ipopt's ``tol``, the travel limit and Ipopt options by name (``"max_iter"`` or
+    ``overrides`` change its fields for this call, e.g. ``max_travel=1/30``, ``max_turn=0.01`` or
+    ``ipopt={"max_iter": 50}``): ``motion_weight``, Ipopt's ``tol``, the travel and rotation limits
+    and Ipopt options by name (``"max_iter"`` or
     ``"ipopt.max_iter"``; the nlpsol-level names ``print_time``, ``jit``, ... go to CasADi) over
     :data:`~mnbv_opt.realize.options.IPOPT_DEFAULTS`: silent, MUMPS, ``bound_relax_factor = 0``,
     ``mu_strategy = adaptive`` with ``mu_oracle = loqo``, ``fast_step_computation = yes``,
@@ -203,13 +220,17 @@ def realize_nlp(spec: RealizationSpec, options: NLPOptions | None = None, *, war
     signed margin from :func:`~mnbv_opt.realize.spec.evaluate`; ``iterations`` = Ipopt iterations;
     ``seconds`` = wall time of the solver call. ``extra``: ``warm`` (for the next solve),
     ``ipopt_iterations``, ``warm_started``, ``objective`` (the regularized value), ``motion``
-    (‖r - r0‖² + ‖R - R0‖_F²), ``motion_weight``, ``orthogonality_error``, ``det``, ``min_slack``,
+    (‖r - r0‖² + ‖R - R0‖_F²), ``motion_weight``, ``turn`` (the angle of ``R0ᵀ R``, rad),
+    ``orthogonality_error``, ``det``, ``min_slack``,
     ``active_constraints`` (targets whose smallest slack is within ``ACTIVE_TOL`` = 1e-5 m of the
     margin), ``build_seconds`` (graph construction, once per (camera, n)), ``return_status``.
 
     ``max_travel`` (m): the camera position may move at most this far (the constraint
-    ``‖r - r0‖² <= max_travel²``; the rotation is free, as in the flow) — what the hybrid loop uses
-    so that the NLP's pose is reachable within one frame. None: no limit.
+    ``‖r - r0‖² <= max_travel²``; the rotation costs no travel, as in the flow) — what the hybrid loop
+    uses so that the NLP's pose is reachable within one frame. None: no limit. ``max_turn`` (rad): the
+    rotation may turn at most this far (the constraint ``tr(R0ᵀ R) >= 1 + 2 cos(max_turn)``, which
+    holds to Ipopt's tolerance: the pose fails the check if the row is short of its bound by more
+    than ``TURN_TRACE_TOL``; :func:`~mnbv_opt.realize.spec.clip_motion` makes it exact). None: no limit.
 
     Guard: when the start pose is feasible, a solution with a larger ψ than the start's is a poor
     local answer (seen with ``mu_strategy = adaptive`` on binding instances, after a long excursion).
@@ -223,7 +244,7 @@ def realize_nlp(spec: RealizationSpec, options: NLPOptions | None = None, *, war
     if "ipopt_options" in overrides:  # the spelling of earlier versions
         overrides["ipopt"] = overrides.pop("ipopt_options") or ()
     opts = (DEFAULT_OPTIONS if options is None else options).with_(**overrides)
-    motion_weight, tol, max_travel = opts.motion_weight, opts.tol, opts.max_travel
+    motion_weight, tol, max_travel, max_turn = opts.motion_weight, opts.tol, opts.max_travel, opts.max_turn
     ipopt_options = opts.ipopt_options
     prob = build_nlp(spec.camera, spec.n)
     psi_start, _, slack0, _, _ = prob.report(spec, spec.position, spec.rotation)
@@ -231,14 +252,14 @@ def realize_nlp(spec: RealizationSpec, options: NLPOptions | None = None, *, war
     if not slack0.min() > spec.margin + 1e-12:  # at or near the margin: the check that names the target
         spec.check_start()
     psi_start = float(psi_start)  # ψ (13) at the start
-    res = _solve_once(spec, warm, motion_weight, ipopt_options, tol, max_travel)
+    res = _solve_once(spec, warm, motion_weight, ipopt_options, tol, max_travel, max_turn)
     # (the guard's premise needs a feasible start; a caller that lets an infeasible start through, as
     # the hybrid loop does while it restores the margin, gets an answer whose ψ must exceed the start's)
     if start_feasible and res.success and res.psi > psi_start * (1 + 1e-9) + GUARD_ABS_PSI:
         opts = dict(ipopt_options or {})
         opts["mu_strategy"] = "monotone"
         opts.pop("ipopt.mu_strategy", None)
-        alt = _solve_once(spec, None, motion_weight, opts, tol, max_travel)
+        alt = _solve_once(spec, None, motion_weight, opts, tol, max_travel, max_turn)
         better = alt if (alt.success and alt.psi < res.psi) else res
         better.iterations = res.iterations + alt.iterations
         better.seconds = res.seconds + alt.seconds
@@ -249,25 +270,30 @@ def realize_nlp(spec: RealizationSpec, options: NLPOptions | None = None, *, war
     return res
 
 
-def _solve_once(spec, warm, motion_weight, ipopt_options, tol, max_travel=None) -> Realization:
+def _solve_once(spec, warm, motion_weight, ipopt_options, tol, max_travel=None, max_turn=None) -> Realization:
     """One Ipopt solve of the realization NLP (see :func:`realize_nlp`; options already checked)."""
     prob = build_nlp(spec.camera, spec.n)
     opts_key = split_options(ipopt_options, tol)
     wa = _warm_arrays(warm, prob)
-    B = prob.buffered(opts_key, warm=wa is not None)
+    trace_min = turn_bound(max_turn)
+    turn = trace_min > -math.inf  # the turn row only with a limit (see RealizationNLP)
+    ng = prob.ng if turn else prob.i_turn
+    B = prob.buffered(opts_key, warm=wa is not None, turn=turn)
     ins = B.ins
     ins["p"][:] = _parameters(spec, motion_weight)
-    ins["lbg"][:] = prob.lbg
-    ins["ubg"][:] = prob.ubg
+    ins["lbg"][:] = prob.lbg[:ng]
+    ins["ubg"][:] = prob.ubg[:ng]
     if max_travel is not None:
-        ins["ubg"][-1] = float(max_travel) ** 2
+        ins["ubg"][prob.i_travel] = float(max_travel) ** 2
+    if turn:
+        ins["lbg"][prob.i_turn] = trace_min
     if wa is None:
         ins["x0"][:3] = spec.position
         ins["x0"][3:] = spec.rotation.reshape(-1, order="F")
         ins["lam_g0"][:] = 0.0
         ins["lam_x0"][:] = 0.0
     else:
-        ins["x0"][:], ins["lam_g0"][:], ins["lam_x0"][:] = wa
+        ins["x0"][:], ins["lam_g0"][:], ins["lam_x0"][:] = wa[0], wa[1][:ng], wa[2]
 
     t0 = time.perf_counter()
     error = None
@@ -287,7 +313,8 @@ def _solve_once(spec, warm, motion_weight, ipopt_options, tol, max_travel=None) 
     if error is None:
         out = B.outs
         xs = out["x"].copy()
-        warm_out = {"x": xs.copy(), "lam_g": out["lam_g"].copy(), "lam_x": out["lam_x"].copy()}
+        lam_g = out["lam_g"].copy() if turn else np.append(out["lam_g"], 0.0)  # the full layout, prob.ng
+        warm_out = {"x": xs.copy(), "lam_g": lam_g, "lam_x": out["lam_x"].copy()}
         objective = float(out["f"][0])
     else:
         xs = ins["x0"].copy()
@@ -300,6 +327,10 @@ def _solve_once(spec, warm, motion_weight, ipopt_options, tol, max_travel=None) 
         if moved > float(max_travel) + 1e-9:
             ok = False
             problems = [*problems, f"the camera moved {moved:.6g} m > max_travel {float(max_travel):.6g} m"]
+    turned = rotation_angle(spec.rotation, R) if math.isfinite(psi) else math.nan
+    if trace_min > -math.inf and not float(np.sum(spec.rotation * R)) >= trace_min - TURN_TRACE_TOL:
+        ok = False
+        problems = [*problems, f"the camera turned {turned:.6g} rad > max_turn {float(max_turn):.6g} rad"]
     motion = float(np.sum((r - spec.position) ** 2) + np.sum((R - spec.rotation) ** 2)) if math.isfinite(psi) else math.nan
     success = ipopt_ok and ok
 
@@ -336,6 +367,7 @@ def _solve_once(spec, warm, motion_weight, ipopt_options, tol, max_travel=None) 
             "objective": objective,
             "motion": motion,
             "motion_weight": motion_weight,
+            "turn": turned,
             "active_constraints": active,
             "build_seconds": prob.build_seconds,
             **nums,

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from dataclasses import dataclass, field
@@ -49,9 +50,16 @@ _IPOPT_WARM = {
 class RealizationNLP:
     """The SX graph of the realization NLP for one (camera, n), and its Ipopt solvers per option set.
 
-    ``nlp`` is the ``{x, p, f, g}`` dict given to ``nlpsol``; ``lbg``/``ubg`` the constant constraint
-    bounds (the margin is a parameter inside g); ``fparts(x, p) -> (ψ, motion)`` evaluates the two
-    parts of the objective; ``build_seconds`` the time spent building the graph.
+    ``nlp`` is the ``{x, p, f, g}`` dict given to ``nlpsol``; ``lbg``/``ubg`` the constraint bounds
+    without motion limits (the margin is a parameter inside g; the travel's upper bound ``ubg[i_travel]``
+    and the turn's lower bound ``lbg[i_turn]`` are set per solve); ``fparts(x, p) -> (ψ, motion)``
+    evaluates the two parts of the objective; ``build_seconds`` the time spent building the graph.
+
+    The turn row (the last of g) is in the solver only for a solve with a rotation limit
+    (:meth:`solver` with ``turn=True``): a row with infinite bounds would still enter Ipopt's KKT
+    systems and change its iterates at rounding level, so a solve without a limit uses the solver
+    without the row, the NLP of earlier versions bit for bit. Either way the multipliers a caller sees
+    (``lam_g`` of a warm start) have the full layout of :attr:`ng` entries, the row's 0 without a limit.
     """
 
     camera: StereoCamera
@@ -75,11 +83,22 @@ class RealizationNLP:
 
     @property
     def ng(self) -> int:
+        return 9 + 5 * self.n
+
+    @property
+    def i_travel(self) -> int:
+        """The index in g of the travel ``‖r - r0‖²`` (after the 7 rotation and 5n field-of-view entries)."""
+        return 7 + 5 * self.n
+
+    @property
+    def i_turn(self) -> int:
+        """The index in g of the turn ``tr(R0ᵀ R)`` (the last entry)."""
         return 8 + 5 * self.n
 
-    def solver(self, opts_key: tuple, warm: bool) -> ca.Function:
-        """The Ipopt solver for an option set (cached); built on first use."""
-        key = (opts_key, warm)
+    def solver(self, opts_key: tuple, warm: bool, turn: bool = False) -> ca.Function:
+        """The Ipopt solver for an option set (cached); built on first use. ``turn``: with the turn row
+        (:attr:`ng` constraints), else without it (``ng - 1``, the rows before it)."""
+        key = (opts_key, warm, turn)
         S = self.solvers.get(key)
         if S is None:
             t0 = time.perf_counter()
@@ -90,7 +109,9 @@ class RealizationNLP:
             ipopt.update(ipopt_opts)
             opts = {"print_time": False, "error_on_fail": False, **casadi_opts}
             opts["ipopt"] = ipopt
-            S = ca.nlpsol(f"realize_nlp_{self.n}{'_warm' if warm else ''}", "ipopt", self.nlp, opts)
+            nlp = self.nlp if turn else {**self.nlp, "g": self.nlp["g"][: self.i_turn]}
+            S = ca.nlpsol(f"realize_nlp_{self.n}{'_turn' if turn else ''}{'_warm' if warm else ''}", "ipopt", nlp,
+                          opts)
             self.solvers[key] = S
             self.solver_seconds[key] = time.perf_counter() - t0
         return S
@@ -116,12 +137,12 @@ class RealizationNLP:
         psi, psi_hat, slack, ortho, det = B()
         return psi[0], psi_hat[0], slack, ortho[0], det[0]
 
-    def buffered(self, opts_key: tuple, warm: bool) -> _BufferedSolver:
+    def buffered(self, opts_key: tuple, warm: bool, turn: bool = False) -> _BufferedSolver:
         """The solver of :meth:`solver` behind zero-copy buffers (cached per option set)."""
-        key = (opts_key, warm)
+        key = (opts_key, warm, turn)
         B = self.buffers.get(key)
         if B is None:
-            B = self.buffers[key] = _BufferedSolver(self.solver(opts_key, warm))
+            B = self.buffers[key] = _BufferedSolver(self.solver(opts_key, warm, turn))
         return B
 
 
@@ -146,8 +167,11 @@ def build_nlp(camera: StereoCamera, n: int) -> RealizationNLP:
 
     Variables ``x = [r, vec(R)]``; parameters ``p = [vec(X), p_o, x̂_o, r0, vec(R0), margin, μ_m]``;
     objective ψ (13) + μ_m (‖r - r0‖² + ‖R - R0‖_F²); constraints: six ``RᵀR = I`` entries, ``det R >= 0``,
-    ``sx_fov_linear(Rᵀ(x̂_i - r)) - margin >= 0`` ((14) with (15)) for every target, and the travel
-    ``‖r - r0‖² <= L²`` last (its upper bound set per solve: +inf without a travel limit).
+    ``sx_fov_linear(Rᵀ(x̂_i - r)) - margin >= 0`` ((14) with (15)) for every target, the travel
+    ``‖r - r0‖² <= L²`` (its upper bound set per solve: +inf without a travel limit) and the turn
+    ``tr(R0ᵀ R) >= 1 + 2 cos θ_max`` last (linear in R; its lower bound set per solve by
+    :func:`turn_bound`: -inf without a rotation limit). Both motion rows come after the rows of
+    earlier versions, which keep their indices.
     """
     n = int(n)
     if n < 1:
@@ -177,11 +201,12 @@ def build_nlp(camera: StereoCamera, n: int) -> RealizationNLP:
         RtR = ca.mtimes(R.T, R)
         orth = [RtR[j, k] - (1.0 if j == k else 0.0) for j in range(3) for k in range(j, 3)]
         fov = [sx_fov_linear(camera, sx_relative(r, R, X[:, i])) - margin for i in range(n)]
-        g = ca.vertcat(*orth, ca.det(R), *fov, ca.sumsqr(r - r0))
+        # tr(R0ᵀ R) = Σ R0 ∘ R: for rotations 1 + 2 cos θ with θ the angle of R0ᵀ R
+        g = ca.vertcat(*orth, ca.det(R), *fov, ca.sumsqr(r - r0), ca.dot(ca.vec(R0), ca.vec(R)))
 
-        lbg = np.zeros(8 + 5 * n)
-        lbg[-1] = -np.inf
-        ubg = np.full(8 + 5 * n, np.inf)
+        lbg = np.zeros(9 + 5 * n)
+        lbg[-2:] = -np.inf
+        ubg = np.full(9 + 5 * n, np.inf)
         ubg[:6] = 0.0
         fparts = ca.Function("realize_nlp_parts", [x, p], [psi, motion])
         prob = RealizationNLP(
@@ -195,6 +220,15 @@ def build_nlp(camera: StereoCamera, n: int) -> RealizationNLP:
         )
         _CACHE[key] = prob
         return prob
+
+
+def turn_bound(max_turn: float | None) -> float:
+    """The lower bound of the turn row ``tr(R0ᵀ R)`` for a rotation limit (rad): ``1 + 2 cos(max_turn)``
+    (the trace of a rotation by θ is ``1 + 2 cos θ``, decreasing on [0, π]); -inf (no constraint) for
+    None, inf or a limit of at least π, which every rotation meets."""
+    if max_turn is None or not max_turn < math.pi:
+        return -math.inf
+    return 1.0 + 2.0 * math.cos(max(float(max_turn), 0.0))
 
 
 _DEFAULT_KEYS: dict = {}

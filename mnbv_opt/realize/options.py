@@ -472,6 +472,10 @@ class NLPOptions:
     max_travel : float or None
         ``‖r - r0‖ <= max_travel`` as a constraint of a single realization; None: no limit (the
         hybrid loop passes each frame's own limit).
+    max_turn : float or None
+        The rotation limit (rad) as the constraint ``tr(R0ᵀ R) >= 1 + 2 cos(max_turn)`` (the angle of
+        ``R0ᵀ R`` at most ``max_turn``); None, inf or any value >= π: no limit (the hybrid loop
+        passes each frame's own limit).
     ipopt : tuple of (name, value) pairs
         Ipopt options over :data:`IPOPT_DEFAULTS` (``"max_iter"`` or ``"ipopt.max_iter"``); the
         nlpsol-level names (``print_time``, ``jit``, ...) go to CasADi. A dict is accepted. Checked
@@ -483,6 +487,7 @@ class NLPOptions:
     tol: float = 1e-10
     max_travel: float | None = None
     ipopt: tuple = ()
+    max_turn: float | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "motion_weight", _check_nonneg("motion_weight", self.motion_weight))
@@ -492,6 +497,7 @@ class NLPOptions:
         object.__setattr__(self, "tol", tol)
         if self.max_travel is not None:
             object.__setattr__(self, "max_travel", _check_nonneg("max_travel", self.max_travel))
+        object.__setattr__(self, "max_turn", _check_turn(self.max_turn))
         items = self.ipopt.items() if isinstance(self.ipopt, dict) else self.ipopt
         try:
             items = tuple((k, v) for k, v in items)
@@ -510,15 +516,16 @@ class NLPOptions:
 
     @classmethod
     def from_table(cls, t, base: NLPOptions | None = None) -> NLPOptions:
-        """Read ``motion_weight``, ``tol``, ``max_travel`` and the sub-table ``ipopt`` of a TOML table."""
+        """Read ``motion_weight``, ``tol``, ``max_travel``, ``max_turn`` and the sub-table ``ipopt`` of a TOML table."""
         base = cls() if base is None else base
         kw = {}
         if t.has("motion_weight"):
             kw["motion_weight"] = t.number("motion_weight", nonnegative=True)
         if t.has("tol"):
             kw["tol"] = t.number("tol", positive=True)
-        if t.has("max_travel"):
-            kw["max_travel"] = t.number("max_travel", nonnegative=True)
+        for k in ("max_travel", "max_turn"):
+            if t.has(k):
+                kw[k] = t.number(k, nonnegative=True)
         if t.has("ipopt"):
             it = t.table("ipopt")
             for k in it.data:

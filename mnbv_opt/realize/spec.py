@@ -8,6 +8,7 @@ Ipopt NLP (:mod:`mnbv_opt.realize.nlp`) — take a spec and return a :class:`Rea
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -173,32 +174,43 @@ def evaluate(spec: RealizationSpec, r, R) -> tuple[float, float, float]:
     return psi, psi_hat, margin
 
 
-def clip_motion(spec: RealizationSpec, r1, R1, max_travel: float, halvings: int = 12, required: float | None = None):
-    """Move from the spec's pose toward ``(r1, R1)`` with the translation limited to ``max_travel``.
+def clip_motion(spec: RealizationSpec, r1, R1, max_travel: float, halvings: int = 12, required: float | None = None,
+                max_turn: float = math.inf):
+    """Move from the spec's pose toward ``(r1, R1)`` with the translation limited to ``max_travel`` and
+    the rotation to ``max_turn``.
 
     The camera position moves on the straight line, ``r(t) = r0 + t (r1 - r0)`` with
-    ``t = min(1, max_travel / ‖r1 - r0‖)``; the rotation on the geodesic, ``R(s) = R0 Exp(s Log(R0ᵀ R1))``.
-    Rotation costs no travel (as in the barrier flow, whose travel is the camera's path Σ|Δr|), so
-    ``s = 1`` is tried first, then ``s = t``. The interpolated pose need not keep every target in view
-    (the field of view is not convex in the pose), so t (and s) are halved until every target is
-    inside the view with ``required`` (default: the spec's margin) to spare. Returns ``(r, R, t)``;
-    t = 0 means the pose is kept.
+    ``t = min(1, max_travel / ‖r1 - r0‖)``; the rotation on the geodesic, ``R(s) = R0 Exp(s w)`` with
+    ``w = Log(R0ᵀ R1)``, and never further than ``s = max_turn / |w|`` (the angle of ``R0ᵀ R(s)`` is
+    ``s |w|``; as :func:`~mnbv_opt.geometry.limit_rotation`). Rotation costs no travel (as in the
+    barrier flow, whose travel is the camera's path Σ|Δr|), so ``s = 1`` is tried first, then
+    ``s = t``. The interpolated pose need not keep every target in view (the field of view is not
+    convex in the pose), so t (and s) are halved until every target is inside the view with
+    ``required`` (default: the spec's margin) to spare. Returns ``(r, R, t)``: t = 0 means the pose
+    is kept; when neither limit binds, ``(r1, R1)`` itself (copies) with t = 1 (not checked); a
+    rotation cut to ``max_turn`` is a new matrix, also with t = 1 when the translation is not cut.
     """
     r0, R0 = spec.position, spec.rotation
     r1, R1 = np.asarray(r1, float), np.asarray(R1, float)
     need = spec.margin if required is None else float(required)
     d = float(np.linalg.norm(r1 - r0))
     t = 1.0 if d <= max_travel else max_travel / d
-    if t >= 1.0:
+    limited = max_turn < math.inf
+    if t >= 1.0 and not limited:
         return r1.copy(), R1.copy(), 1.0
     w = log_so3(R0.T @ R1)
+    th = float(np.linalg.norm(w))
+    cap = max(float(max_turn), 0.0) / th if limited and th > max_turn else 1.0  # the largest s allowed
+    if t >= 1.0 and cap >= 1.0:
+        return r1.copy(), R1.copy(), 1.0
 
     def ok(r, R):
         return float(fov_slack_min(spec.camera, (spec.targets - r) @ R).min()) >= need
 
     for _ in range(halvings):
-        r = r0 + t * (r1 - r0)
-        for s_ in (1.0, t):
+        r = r1.copy() if t >= 1.0 else r0 + t * (r1 - r0)
+        for s_ in (1.0,) if t >= 1.0 else (1.0, t):
+            s_ = min(s_, cap)
             R = R1 if s_ == 1.0 else R0 @ exp_so3(s_ * w)
             if ok(r, R):
                 return r, R.copy(), t

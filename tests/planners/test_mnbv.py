@@ -147,3 +147,49 @@ def test_flow_plan_stops_at_the_frames_rotation_limit(objective):
         assert plan.status == plan.end == ref.status == "turn_limit"
         assert plan.turn_deg == pytest.approx(0.1, rel=1e-12)
         assert rotation_angle(frame.rotation, plan.rotation) <= TURN + 1e-12
+
+
+@pytest.mark.parametrize("objective", ["supremum", "centroid"])
+def test_nlp_plan_ends_at_the_frames_rotation_limit(objective):
+    """Bringing back a target predicted outside the view turns the NLP's camera by ~20 degrees; with the
+    frame's rotation limit the turn constraint is active at the optimum: the plan turns at most the
+    limit, keeps every target, and its frame ends at turn_limit."""
+    import dataclasses
+
+    from mnbv_opt.geometry import fov_slack_min, rotation_angle
+
+    scn, f = _edge_frame()
+    o = scn.planner_options.with_(realization="nlp", objective=objective)
+    free = MNBVPlanner(scn.camera, o).plan(f)
+    assert rotation_angle(f.rotation, free.rotation) > 10 * TURN and free.end == "view_reached"
+    g = dataclasses.replace(f, max_turn=TURN)
+    plan = MNBVPlanner(scn.camera, o).plan(g)
+    assert plan.status == "converged" and plan.end == "turn_limit"
+    assert TURN * (1 - 1e-4) <= rotation_angle(f.rotation, plan.rotation) <= TURN + 1e-12
+    assert fov_slack_min(scn.camera, (f.predicted.x[:, :3] - plan.position) @ plan.rotation).min() >= -1e-9
+    assert np.linalg.norm(plan.position - f.position) <= scn.max_travel + 1e-9
+
+
+def test_nlp_rotation_past_the_limit_by_the_solvers_tolerance_is_clipped(monkeypatch):
+    """A pose that turns past the frame's limit by the solver's tolerance is cut back onto it exactly
+    (clip_motion), every kept target still in view, and the plan says so (nlp_clipped)."""
+    import dataclasses
+
+    from mnbv_opt.geometry import exp_so3, fov_slack_min, log_so3, rotation_angle
+    from mnbv_opt.realize import nlp
+
+    real = nlp.realize_nlp
+
+    def overshoot(spec, *a, **kw):
+        res = real(spec, *a, **kw)
+        w = log_so3(spec.rotation.T @ res.rotation)
+        res.rotation = spec.rotation @ exp_so3(w * (1 + 1e-7) * kw["max_turn"] / np.linalg.norm(w))
+        return res
+
+    monkeypatch.setattr(nlp, "realize_nlp", overshoot)
+    scn, f = _edge_frame()
+    g = dataclasses.replace(f, max_turn=TURN)
+    plan = MNBVPlanner(scn.camera, scn.planner_options.with_(realization="nlp")).plan(g)
+    assert plan.status == plan.end == "nlp_clipped"
+    assert rotation_angle(f.rotation, plan.rotation) <= TURN + 1e-12
+    assert fov_slack_min(scn.camera, (f.predicted.x[:, :3] - plan.position) @ plan.rotation).min() >= -1e-9

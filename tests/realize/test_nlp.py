@@ -5,9 +5,9 @@ import pytest
 
 from mnbv_opt import InputError, paper_camera
 from mnbv_opt.bench.peers import NumpyNLP, slsqp_check
-from mnbv_opt.geometry import exp_so3
+from mnbv_opt.geometry import exp_so3, rotation_angle
 from mnbv_opt.realize.nlp import build_nlp, realize_nlp
-from mnbv_opt.realize.spec import RealizationSpec, evaluate
+from mnbv_opt.realize.spec import RealizationSpec, clip_motion, evaluate
 
 from conftest import random_rotation
 
@@ -271,6 +271,77 @@ def test_travel_limit_inside_the_nlp():
     assert lim.psi < evaluate(spec, spec.position, spec.rotation)[0]
     with pytest.raises(InputError, match="max_travel"):
         realize_nlp(spec, max_travel=-1.0)
+
+
+def _fov_binding_spec():
+    from mnbv_opt.io.problem import Problem, bundled_problems
+    from mnbv_opt.twostage import solve
+
+    path = next(p for p in bundled_problems() if p.name == "fov_binding.toml")
+    return solve(Problem.from_toml(path), "nlp").spec
+
+
+@pytest.mark.parametrize("make", [_fov_binding_spec, binding_spec], ids=["fov_binding", "binding"])
+def test_turn_limit_inside_the_nlp(make):
+    """With max_turn the rotation turns at most that far (the constraint tr(R0ᵀ R) >= 1 + 2 cos θ_max,
+    to Ipopt's tolerance; exactly after clip_motion), every target stays in view, and ψ is no lower
+    than without the limit; the free answer turns by more, so the constraint is active."""
+    spec = make()
+    free = realize_nlp(spec)
+    turned = rotation_angle(spec.rotation, free.rotation)
+    limit = 0.4 * turned
+    res = realize_nlp(spec, max_turn=limit)
+    assert res.success, res.message
+    angle = rotation_angle(spec.rotation, res.rotation)
+    assert res.extra["turn"] == angle and free.extra["turn"] == turned
+    assert np.sum(spec.rotation * res.rotation) >= 1 + 2 * np.cos(limit) - 1e-9  # the row, to the tolerance
+    assert limit * (1 - 1e-4) <= angle <= limit * (1 + 1e-6)  # active, and held to the solver's tolerance
+    lam = res.extra["warm"]["lam_g"]
+    assert lam.size == build_nlp(CAM, spec.n).ng and lam[-1] != 0.0  # the turn row's multiplier
+    assert res.min_fov_margin >= spec.margin - 1e-9
+    assert res.psi >= free.psi - 1e-12
+    # the clip makes the limit exact, with every target still in view
+    need = min(spec.margin, res.min_fov_margin)
+    r, R, t = clip_motion(spec, res.position, res.rotation, np.inf, required=need, max_turn=limit)
+    assert t == 1.0 and np.array_equal(r, res.position)
+    assert rotation_angle(spec.rotation, R) <= limit + 1e-12
+    assert CAM.fov_slacks(spec.relative_targets(r, R)).min() >= need
+    assert np.abs(R - res.rotation).max() < 1e-6
+    assert_rotation(R, 1e-12)
+    with pytest.raises(InputError, match="max_turn"):
+        realize_nlp(spec, max_turn=-0.1)
+
+
+def test_no_turn_limit_is_the_nlp_without_the_row_bit_for_bit():
+    """Without a rotation limit (None, inf, or any limit of at least π, which every rotation meets)
+    the solve is the NLP without the turn row, bit for bit; a limit just below π keeps the row
+    (inactive) and lands on the same answer to the solver's tolerance."""
+    spec = _fov_binding_spec()
+    a = realize_nlp(spec)
+    assert a.extra["warm"]["lam_g"][-1] == 0.0  # the row's multiplier, in the full layout
+    for lim in (1e3, np.inf, np.pi):
+        b = realize_nlp(spec, max_turn=lim)
+        np.testing.assert_array_equal(a.position, b.position)
+        np.testing.assert_array_equal(a.rotation, b.rotation)
+        np.testing.assert_array_equal(a.extra["warm"]["lam_g"], b.extra["warm"]["lam_g"])
+        assert a.iterations == b.iterations
+    c = realize_nlp(spec, max_turn=3.0)
+    assert c.success and c.extra["warm"]["lam_g"][-1] != 0.0
+    np.testing.assert_allclose(c.position, a.position, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(c.rotation, a.rotation, rtol=0, atol=1e-7)
+
+
+def test_warm_starts_pass_between_solves_with_and_without_a_turn_limit():
+    spec = _fov_binding_spec()
+    free = realize_nlp(spec)
+    limit = 0.4 * free.extra["turn"]
+    cold = realize_nlp(spec, max_turn=limit)
+    warm = realize_nlp(spec, max_turn=limit, warm=free.extra["warm"])
+    assert warm.success and warm.extra["warm_started"]
+    np.testing.assert_allclose(warm.rotation, cold.rotation, rtol=0, atol=1e-7)
+    back = realize_nlp(spec, warm=warm.extra["warm"])  # the turn multiplier dropped
+    assert back.success and back.extra["warm_started"]
+    np.testing.assert_allclose(back.position, free.position, rtol=0, atol=1e-7)
 
 
 def test_compiled_pose_report_matches_numpy(rng):

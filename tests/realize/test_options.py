@@ -82,6 +82,10 @@ def test_nlp_options():
     with pytest.raises(InputError, match="unknown key 'tolerance'"):
         NLPOptions.from_table(Table({"tolerance": 1.0}, "f [planner.nlp]"))
     assert IPOPT_DEFAULTS["bound_relax_factor"] == 0.0  # hard field-of-view constraints, never relaxed
+    assert NLPOptions.from_table(Table({"max_turn": 0.02}, "f [planner.nlp]")) == NLPOptions(max_turn=0.02)
+    assert NLPOptions(max_turn=float("inf")).max_turn is None
+    with pytest.raises(InputError, match="max_turn must be a finite number >= 0"):
+        NLPOptions(max_turn=-1e-3)
 
 
 # ------------------------------------------------------------------------------------ Ipopt options

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from mnbv_opt.errors import InputError
-from mnbv_opt.geometry import fov_slack_min, look_at_rotation
+from mnbv_opt.geometry import exp_so3, fov_slack_min, log_so3, look_at_rotation, rotation_angle
 from mnbv_opt.model.camera import paper_camera
 from mnbv_opt.realize.spec import RealizationSpec, clip_motion, evaluate
 from mnbv_opt.sim.scenarios import bundled_scenario
@@ -28,7 +28,34 @@ def test_clip_motion(scn):
     assert np.allclose(R.T @ R, np.eye(3)) and np.linalg.det(R) == pytest.approx(1.0)
     assert cam.fov_slacks((X - r) @ R).min() >= 0.01
     r, R, t = clip_motion(spec, np.array([0.01, 0, 0]), R1, 1 / 30)
-    assert t == 1.0 and np.allclose(R, R1)
+    assert t == 1.0 and np.array_equal(R, R1)
+
+
+def test_clip_motion_limits_the_rotation(scn):
+    """With max_turn the rotation is cut on the geodesic to exactly the limit (a new matrix; t = 1 when
+    the translation is inside its limit), every target kept in view; both limits at once; none binding:
+    the pose itself."""
+    cam = scn.camera
+    X = np.array([[0.0, 0.0, 1.5], [0.3, 0.1, 1.6]])
+    spec = RealizationSpec(cam, np.zeros(3), np.eye(3), X, X[0], [0, 0, 1.0], margin=0.01)
+    r1 = np.array([0.02, 0.0, 0.01])
+    R1 = look_at_rotation(r1, X.mean(axis=0))
+    turned = rotation_angle(spec.rotation, R1)
+    lim = 0.25 * turned
+    r, R, t = clip_motion(spec, r1, R1, 1 / 30, max_turn=lim)
+    assert t == 1.0 and np.array_equal(r, r1) and not np.array_equal(R, R1)
+    assert abs(rotation_angle(spec.rotation, R) - lim) <= 1e-12
+    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-14)
+    np.testing.assert_allclose(R, spec.rotation @ exp_so3(0.25 * log_so3(R1)), atol=1e-14)  # on the geodesic
+    assert cam.fov_slacks((X - r) @ R).min() >= 0.01
+    far = np.array([0.5, 0.0, 0.2])
+    R2 = look_at_rotation(far, X.mean(axis=0))
+    lim2 = 0.1 * rotation_angle(spec.rotation, R2)
+    r, R, t = clip_motion(spec, far, R2, 1 / 30, max_turn=lim2)
+    assert 0 < t < 1 and np.linalg.norm(r) <= 1 / 30 + 1e-12
+    assert rotation_angle(spec.rotation, R) <= lim2 + 1e-12 and cam.fov_slacks((X - r) @ R).min() >= 0.01
+    r, R, t = clip_motion(spec, r1, R1, 1 / 30, max_turn=2 * turned)  # neither binds: the pose itself
+    assert t == 1.0 and np.array_equal(r, r1) and np.array_equal(R, R1)
 
 def test_start_check_and_restoring():
     cam = paper_camera()
