@@ -107,24 +107,34 @@ def _planner(kind, frame, options, seed=0):
     return pl
 
 
-#: a rotation limit that binds: 0.1 degree per frame (the looks at the start turn by more)
+#: a rotation limit that binds: 0.1 degree per frame (the looks at the start and the paper's flow turn
+#: by more); the paper's NLP realizes these frames' views turning by 0.01-0.3 degrees, so 0.01 for it
 TURN = np.radians(0.1)
-TURN_VARIANTS = [(kind, {}) for kind in sorted(PLANNERS) if kind != "mnbv"]
+TURN_VARIANTS = [(kind, {}, TURN) for kind in sorted(PLANNERS) if kind != "mnbv"]
+TURN_VARIANTS += [("mnbv", {"realization": r, "objective": o}, TURN if r == "flow" else TURN / 10)
+                  for r in ("flow", "nlp") for o in ("supremum", "centroid")]
 
 
-@pytest.mark.parametrize("kind, changes", TURN_VARIANTS, ids=[k for k, _ in TURN_VARIANTS])
-def test_planner_turns_at_most_the_rotation_limit(kind, changes):
+@pytest.mark.parametrize("kind, changes, turn", TURN_VARIANTS,
+                         ids=[f"{k}-{'-'.join(c.values())}" for k, c, _ in TURN_VARIANTS])
+def test_planner_turns_at_most_the_rotation_limit(kind, changes, turn):
+    """With a rotation limit the plan turns at most that far and is still a pose of the contract: a
+    proper rotation, every kept target in view with the margin a planner may fall back to, within
+    the travel limit."""
     cls = PLANNERS[kind]
     options = dataclasses.replace(cls.Options(), **changes) if changes else cls.Options()
     turned = []
     for frame in FRAMES:
-        f = dataclasses.replace(frame, max_turn=TURN)
+        f = dataclasses.replace(frame, max_turn=turn)
         a = _planner(kind, f, options).plan(f)
         free = _planner(kind, frame, options).plan(frame)
         turned.append(rotation_angle(frame.rotation, free.rotation))
-        assert rotation_angle(f.rotation, a.rotation) <= TURN + 1e-12
-        assert np.abs(a.rotation.T @ a.rotation - np.eye(3)).max() <= ROT_TOL
-    assert max(turned) > TURN  # the limit did bind somewhere
+        assert a.status in PLAN_STATUSES and a.status not in FAILURE_STATUSES, a
+        assert rotation_angle(f.rotation, a.rotation) <= turn + 1e-12
+        floor = min(frame.margin, 0.5 * float(frame.slack[frame.keep].min()))
+        assert_pose(a.position, a.rotation, frame.camera, frame.positions[frame.keep], floor, frame.position,
+                    frame.max_travel, strict=changes.get("realization") == "flow")
+    assert max(turned) > turn  # the limit did bind somewhere
 
 
 @pytest.mark.parametrize("kind", sorted(PLANNERS))
