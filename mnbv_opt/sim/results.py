@@ -24,8 +24,8 @@ turn_deg            (R, F)           the rotation angle along it (the flow's ste
 start_tries         (R,)             start samples drawn until one saw every target
 run_seconds         (R,)             wall time of each run inside its worker, s
 stage_seconds       (R, 4)           time per stage (observe, filter, plan, realize), s
-status_names        (8,)             str
-frame_end_names     (10,)            str
+status_names        (9,)             str
+frame_end_names     (11,)            str
 ==================  ===============  ==============================================================
 
 ``frame_end``, ``path_length``, ``turn_deg`` and ``frame_end_names`` are missing from studies saved
