@@ -77,7 +77,6 @@ import time
 
 import numpy as np
 
-from mnbv_opt.geometry import rotation_angle
 from mnbv_opt.realize.nlp_graph import RealizationNLP, build_nlp, split_options, turn_bound
 from mnbv_opt.realize.options import NLPOptions
 from mnbv_opt.realize.spec import Realization, RealizationSpec
@@ -313,7 +312,8 @@ def _solve_once(spec, warm, motion_weight, ipopt_options, tol, max_travel=None, 
     if error is None:
         out = B.outs
         xs = out["x"].copy()
-        lam_g = out["lam_g"].copy() if turn else np.append(out["lam_g"], 0.0)  # the full layout, prob.ng
+        lam_g = np.zeros(prob.ng)  # the full layout (without the turn row its multiplier is 0)
+        lam_g[:ng] = out["lam_g"]
         warm_out = {"x": xs.copy(), "lam_g": lam_g, "lam_x": out["lam_x"].copy()}
         objective = float(out["f"][0])
     else:
@@ -327,8 +327,10 @@ def _solve_once(spec, warm, motion_weight, ipopt_options, tol, max_travel=None, 
         if moved > float(max_travel) + 1e-9:
             ok = False
             problems = [*problems, f"the camera moved {moved:.6g} m > max_travel {float(max_travel):.6g} m"]
-    turned = rotation_angle(spec.rotation, R) if math.isfinite(psi) else math.nan
-    if trace_min > -math.inf and not float(np.sum(spec.rotation * R)) >= trace_min - TURN_TRACE_TOL:
+    trace = float(np.vdot(spec.rotation, R))  # tr(R0ᵀ R), the turn row
+    # the angle of R0ᵀ R (as geometry.rotation_angle, in a tenth of its time: this is every solve)
+    turned = math.acos(min(1.0, max(-1.0, 0.5 * (trace - 1.0)))) if math.isfinite(psi) else math.nan
+    if trace_min > -math.inf and not trace >= trace_min - TURN_TRACE_TOL:
         ok = False
         problems = [*problems, f"the camera turned {turned:.6g} rad > max_turn {float(max_turn):.6g} rad"]
     motion = float(np.sum((r - spec.position) ** 2) + np.sum((R - spec.rotation) ** 2)) if math.isfinite(psi) else math.nan

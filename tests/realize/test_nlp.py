@@ -293,7 +293,7 @@ def test_turn_limit_inside_the_nlp(make):
     res = realize_nlp(spec, max_turn=limit)
     assert res.success, res.message
     angle = rotation_angle(spec.rotation, res.rotation)
-    assert res.extra["turn"] == angle and free.extra["turn"] == turned
+    assert res.extra["turn"] == pytest.approx(angle, rel=1e-9) and free.extra["turn"] == pytest.approx(turned, rel=1e-9)
     assert np.sum(spec.rotation * res.rotation) >= 1 + 2 * np.cos(limit) - 1e-9  # the row, to the tolerance
     assert limit * (1 - 1e-4) <= angle <= limit * (1 + 1e-6)  # active, and held to the solver's tolerance
     lam = res.extra["warm"]["lam_g"]
