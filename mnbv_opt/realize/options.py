@@ -79,6 +79,19 @@ def _check_nonneg(name: str, v) -> float:
     return v
 
 
+def _check_turn(v) -> float | None:
+    """A rotation limit (rad): a number >= 0, None or +inf (no limit, stored as None)."""
+    if v is None:
+        return None
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        raise InputError(f"max_turn must be a number of radians, got {v!r}") from None
+    if f == math.inf:
+        return None
+    return _check_nonneg("max_turn", f)
+
+
 def _check_count(name: str, v, minimum: int = 0) -> int:
     ok = not isinstance(v, bool)
     try:
@@ -125,6 +138,11 @@ class FlowOptions:
     max_travel : float or None
         Cap on the camera's path length (m) of a single realization; None: no cap. The hybrid loop
         passes each frame's own limit instead.
+    max_turn : float or None
+        Cap on the camera's rotation (rad) of a single realization: the rotation angles of the
+        accepted steps summed (which bounds the angle of ``R_startᵀ R_end``); None (or inf): no cap. As
+        with the travel, a step that would exceed it is shortened to end on it and the flow stops
+        there (status ``"turn_limit"``); the hybrid loop passes each frame's own limit instead.
     chunk : int or None
         Steps per compiled call (None: by the target count); it does not change the result.
     native : bool or None
@@ -143,6 +161,7 @@ class FlowOptions:
     step_tol: float = 1e-4
     dt0: float = 0.2
     max_travel: float | None = None
+    max_turn: float | None = None
     chunk: int | None = None
     native: bool | None = None
 
@@ -159,6 +178,7 @@ class FlowOptions:
         set_("dt0", dt0)
         if self.max_travel is not None:
             set_("max_travel", _check_nonneg("max_travel", self.max_travel))
+        set_("max_turn", _check_turn(self.max_turn))
         if self.chunk is not None:
             set_("chunk", _check_count("chunk", self.chunk, 1))
         if self.native is not None and not isinstance(self.native, bool):
@@ -452,6 +472,10 @@ class NLPOptions:
     max_travel : float or None
         ``‖r - r0‖ <= max_travel`` as a constraint of a single realization; None: no limit (the
         hybrid loop passes each frame's own limit).
+    max_turn : float or None
+        The rotation limit (rad) as the constraint ``tr(R0ᵀ R) >= 1 + 2 cos(max_turn)`` (the angle of
+        ``R0ᵀ R`` at most ``max_turn``); None, inf or any value >= π: no limit (the hybrid loop
+        passes each frame's own limit).
     ipopt : tuple of (name, value) pairs
         Ipopt options over :data:`IPOPT_DEFAULTS` (``"max_iter"`` or ``"ipopt.max_iter"``); the
         nlpsol-level names (``print_time``, ``jit``, ...) go to CasADi. A dict is accepted. Checked
@@ -463,6 +487,7 @@ class NLPOptions:
     tol: float = 1e-10
     max_travel: float | None = None
     ipopt: tuple = ()
+    max_turn: float | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "motion_weight", _check_nonneg("motion_weight", self.motion_weight))
@@ -472,6 +497,7 @@ class NLPOptions:
         object.__setattr__(self, "tol", tol)
         if self.max_travel is not None:
             object.__setattr__(self, "max_travel", _check_nonneg("max_travel", self.max_travel))
+        object.__setattr__(self, "max_turn", _check_turn(self.max_turn))
         items = self.ipopt.items() if isinstance(self.ipopt, dict) else self.ipopt
         try:
             items = tuple((k, v) for k, v in items)
@@ -490,15 +516,16 @@ class NLPOptions:
 
     @classmethod
     def from_table(cls, t, base: NLPOptions | None = None) -> NLPOptions:
-        """Read ``motion_weight``, ``tol``, ``max_travel`` and the sub-table ``ipopt`` of a TOML table."""
+        """Read ``motion_weight``, ``tol``, ``max_travel``, ``max_turn`` and the sub-table ``ipopt`` of a TOML table."""
         base = cls() if base is None else base
         kw = {}
         if t.has("motion_weight"):
             kw["motion_weight"] = t.number("motion_weight", nonnegative=True)
         if t.has("tol"):
             kw["tol"] = t.number("tol", positive=True)
-        if t.has("max_travel"):
-            kw["max_travel"] = t.number("max_travel", nonnegative=True)
+        for k in ("max_travel", "max_turn"):
+            if t.has(k):
+                kw[k] = t.number(k, nonnegative=True)
         if t.has("ipopt"):
             it = t.table("ipopt")
             for k in it.data:

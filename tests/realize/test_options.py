@@ -30,6 +30,8 @@ def test_frozen_with_defaults():
     ({"step_tol": float("nan")}, "step_tol must be a finite number"),
     ({"dt0": 0.0}, "dt0 must be positive"),
     ({"max_travel": float("inf")}, "max_travel must be a finite number"),
+    ({"max_turn": -1.0}, "max_turn must be a finite number >= 0"),
+    ({"max_turn": "fast"}, "max_turn must be a number of radians"),
     ({"chunk": 0}, "chunk must be an integer >= 1"),
     ({"native": "yes"}, "native must be"),
     ({"balance_tol": "x"}, "balance_tol must be a number"),
@@ -62,6 +64,9 @@ def test_flow_options_from_table():
         FlowOptions.from_table(Table({"max_iter": 1.5}, "f [planner.flow]"))
     base = FlowOptions.for_frames()
     assert FlowOptions.from_table(Table({"step_tol": 1e-5}, "t"), base) == base.with_(step_tol=1e-5)
+    assert FlowOptions.from_table(Table({"max_turn": 0.01}, "t")).max_turn == 0.01
+    with pytest.raises(InputError, match="'max_turn' must be >= 0"):
+        FlowOptions.from_table(Table({"max_turn": -0.01}, "f [planner.flow]"))
 
 
 def test_nlp_options():
@@ -77,6 +82,10 @@ def test_nlp_options():
     with pytest.raises(InputError, match="unknown key 'tolerance'"):
         NLPOptions.from_table(Table({"tolerance": 1.0}, "f [planner.nlp]"))
     assert IPOPT_DEFAULTS["bound_relax_factor"] == 0.0  # hard field-of-view constraints, never relaxed
+    assert NLPOptions.from_table(Table({"max_turn": 0.02}, "f [planner.nlp]")) == NLPOptions(max_turn=0.02)
+    assert NLPOptions(max_turn=float("inf")).max_turn is None
+    with pytest.raises(InputError, match="max_turn must be a finite number >= 0"):
+        NLPOptions(max_turn=-1e-3)
 
 
 # ------------------------------------------------------------------------------------ Ipopt options
