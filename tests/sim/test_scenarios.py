@@ -1,4 +1,7 @@
-"""Scenario files: the bundled Olympic and asymmetric scenarios, trajectories, and strict loading."""
+"""Scenario files: the bundled Olympic and asymmetric scenarios, trajectories, the sines path and the
+seeded swarm, and strict loading."""
+
+import math
 
 import numpy as np
 import pytest
@@ -310,3 +313,191 @@ def test_bad_overrides_give_one_line_input_errors(override, match):
 def test_a_key_overridden_twice_is_refused():
     with pytest.raises(InputError, match="filter.q: given twice"):
         load_scenario("olympic_rings", ["filter.q=1", 'filter."q"=2'])
+
+
+# ------------------------------------------------------------------------------- the sines path
+SINES = """
+[[targets]]
+path = "sines"
+center = [0.1, -0.2, 0.3]
+amplitude = [0.3, 0.2, 0.1]
+frequency = [0.2, 0.35, 0.5]
+phase_deg = [0.0, 90.0, 200.0]
+"""
+
+
+def sines_path(amplitude, frequency, phase_deg=(0.0, 0.0, 0.0), center=(0.0, 0.0, 0.0)):
+    from mnbv_opt.sim.scenarios import TargetPath
+
+    return TargetPath("sines", np.array(center, float), amplitude=np.array(amplitude, float),
+                      frequency=np.array(frequency, float), phases=np.radians(phase_deg))
+
+
+def test_sines_positions_are_the_closed_form(tmp_path):
+    s = load_scenario(write(tmp_path, MINIMAL + SINES))
+    p = s.targets[1]
+    assert p.kind == "sines" and s.n == 2
+    c, a, f, ph = (0.1, -0.2, 0.3), (0.3, 0.2, 0.1), (0.2, 0.35, 0.5), (0.0, 90.0, 200.0)
+    t = np.array([0.0, 0.37, 1.0, 2.5, 11.0])
+    want = [[c[j] + a[j] * math.sin(2 * math.pi * f[j] * tk + math.radians(ph[j])) for j in range(3)] for tk in t]
+    np.testing.assert_allclose(p.positions(t), want, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(s.truth()[:, 1], p.positions(s.times()))
+    # never outside the box c ± a
+    X = p.positions(np.linspace(0, 60, 20001))
+    assert np.all(np.abs(X - c) <= np.array(a) + 1e-15)
+
+
+def _fd_max(p, t, order):
+    """The largest norm of the order-th central finite difference of the path (step h) at times t."""
+    h = 1e-3
+    k = {1: [(-0.5, -1), (0.5, 1)], 2: [(1, -1), (-2, 0), (1, 1)],
+         3: [(-0.5, -2), (1, -1), (-1, 1), (0.5, 2)]}[order]
+    d = sum(w * p.positions(t + j * h) for w, j in k) / h**order
+    return float(np.linalg.norm(d, axis=1).max())
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_sines_bounds_hold_against_finite_differences(seed):
+    """max_speed, max_acceleration and max_jerk are at least the largest central finite difference
+    of the sampled path (random sines, 60 s at 1 kHz; 1e-5 relative for the differences' error)."""
+    rng = np.random.default_rng(seed)
+    p = sines_path(rng.uniform(0.0, 0.5, 3), rng.uniform(0.05, 1.0, 3), rng.uniform(0, 360, 3), rng.normal(size=3))
+    t = np.arange(0.0, 60.0, 1e-3)
+    for order, bound in ((1, p.max_speed), (2, p.max_acceleration), (3, p.max_jerk)):
+        fd = _fd_max(p, t, order)
+        assert fd <= bound * (1 + 1e-5), (order, fd, bound)
+        assert fd > 0.5 * bound  # and not loose: the phases come near the corner over 60 s
+
+
+def test_sines_bounds_are_exact_on_one_axis_and_sups_for_independent_frequencies():
+    one = sines_path([0.375, 0.0, 0.0], [0.2, 0.0, 0.0], [90.0, 0.0, 0.0])
+    w = 2 * math.pi * 0.2
+    assert (one.max_speed, one.max_acceleration, one.max_jerk) == pytest.approx((0.375 * w, 0.375 * w**2, 0.375 * w**3))
+    t = np.arange(0.0, 5.0, 1e-3)
+    for order, bound in ((1, one.max_speed), (2, one.max_acceleration), (3, one.max_jerk)):
+        assert _fd_max(one, t, order) == pytest.approx(bound, rel=1e-5)
+    # frequencies 1 : √2 : √3 (rationally independent): over a long time the acceleration nears the bound
+    ind = sines_path([0.2, 0.2, 0.2], [0.1, 0.1 * math.sqrt(2), 0.1 * math.sqrt(3)])
+    assert _fd_max(ind, np.arange(0.0, 3000.0, 0.01), 2) > 0.99 * ind.max_acceleration
+    # equal frequencies a quarter period apart: a circle, |a| constant, the bound is the circle's
+    circ = sines_path([0.25, 0.25, 0.0], [0.2, 0.2, 0.0], [0.0, 90.0, 0.0])
+    assert _fd_max(circ, t, 2) == pytest.approx(0.25 * w**2, rel=1e-5)
+    assert circ.max_acceleration == pytest.approx(math.sqrt(2) * 0.25 * w**2)  # an upper bound there
+
+
+@pytest.mark.parametrize(
+    "edit, match",
+    [
+        (("amplitude = [0.3, 0.2, 0.1]", "amplitude = [-0.3, 0.2, 0.1]"), "'amplitude' must be >= 0 m"),
+        (("frequency = [0.2, 0.35, 0.5]", "frequency = [0.2, -0.35, 0.5]"), "'frequency' must be >= 0 Hz"),
+        (("frequency = [0.2, 0.35, 0.5]", "frequency = [0.2, 15.0, 0.5]"), "'frequency' 15 Hz is not below the Nyquist"),
+        (("frequency = [0.2, 0.35, 0.5]", "frequency = [0.2, 0.35]"), "'frequency' must have shape"),
+        (("phase_deg = [0.0, 90.0, 200.0]", "phase_deg = 90.0"), "'phase_deg' must have shape"),
+        (("amplitude = [0.3, 0.2, 0.1]\n", ""), "missing key 'amplitude'"),
+        (("center = [0.1, -0.2, 0.3]", "center = [0.1, 'a', 0.3]"), "'center' must be a numeric array"),
+        (("phase_deg", "phase"), "unknown key 'phase'"),
+        (("path = \"sines\"", "path = \"sines\"\ngroup = 3"), "'group' must be a string"),
+    ],
+)
+def test_bad_sines_give_one_line_input_errors(tmp_path, edit, match):
+    text = MINIMAL + SINES.replace(*edit, 1)
+    assert text != MINIMAL + SINES
+    p = write(tmp_path, text)
+    with pytest.raises(InputError, match=match) as e:
+        load_scenario(p)
+    msg = str(e.value)
+    assert "\n" not in msg and str(p) in msg and "[[targets]] #2" in msg
+
+
+def test_group_labels_are_kept_for_every_kind(tmp_path):
+    text = MINIMAL.replace('path = "circle"', 'path = "circle"\ngroup = "ring"') + SINES.replace(
+        'path = "sines"', 'path = "sines"\ngroup = "A"')
+    s = load_scenario(write(tmp_path, text))
+    assert [p.group for p in s.targets] == ["ring", "A"]
+    assert load_scenario(write(tmp_path, MINIMAL)).targets[0].group == ""
+
+
+# ------------------------------------------------------------------------------------ the swarm
+SWARM = """
+[swarm]
+count = 12
+seed = 3
+center = [0.0, 0.0, 0.0]
+half_widths = [0.6, 0.6, 0.3]
+amplitude_fraction = [0.25, 0.75]
+speed = 0.5
+frequency_ratio = 2.0
+min_separation = 0.2
+"""
+NO_TARGETS = MINIMAL[: MINIMAL.index("[[targets]]")]
+
+
+def swarm(tmp_path, overrides=None, text=None):
+    return load_scenario(write(tmp_path, NO_TARGETS + (SWARM if text is None else text)), overrides)
+
+
+def test_swarm_count_box_speed_and_separation(tmp_path):
+    s = swarm(tmp_path)
+    assert s.n == 12 and all(p.kind == "sines" and p.group == "swarm" for p in s.targets)
+    h = np.array([0.6, 0.6, 0.3])
+    X0 = s.truth(1)[0]
+    d = np.linalg.norm(X0[:, None] - X0[None], axis=-1)[np.triu_indices(s.n, 1)]
+    assert d.min() >= 0.2
+    for p in s.targets:
+        assert np.all(np.abs(p.center) + p.amplitude <= h + 1e-12)  # the box c ± a inside center ± h
+        assert np.all((p.amplitude >= 0.25 * h - 1e-12) & (p.amplitude <= 0.75 * h + 1e-12))
+        assert p.max_speed == pytest.approx(0.5, rel=1e-12)
+        assert p.frequency.max() <= 2.0 * p.frequency.min() * (1 + 1e-12)
+    X = s.truth(2000)
+    assert np.all(np.abs(X) <= h + 1e-12)
+
+
+def test_swarm_is_reproducible_under_its_seed_and_changes_with_it(tmp_path):
+    a, b = swarm(tmp_path).truth(), swarm(tmp_path).truth()
+    assert np.array_equal(a, b)
+    c = swarm(tmp_path, ["swarm.seed=4"]).truth()
+    assert np.abs(a - c).max() > 0.1
+    more = swarm(tmp_path, ["swarm.count=13"])
+    assert more.n == 13 and np.array_equal(more.truth()[:, :12], a)  # a larger count keeps the first targets
+    # the scenario's seed (the camera's starts) does not change the swarm
+    assert np.array_equal(swarm(tmp_path, ["scenario.seed=9"]).truth(), a)
+
+
+def test_swarm_appends_to_explicit_targets(tmp_path):
+    s = load_scenario(write(tmp_path, MINIMAL + SWARM))
+    assert s.n == 13 and s.targets[0].kind == "circle" and s.targets[1].kind == "sines"
+
+
+@pytest.mark.parametrize(
+    "edit, match",
+    [
+        (("count = 12", "count = 0"), "'count' must be positive"),
+        (("count = 12", "count = 2.5"), "'count' must be a whole number"),
+        (("seed = 3", "seed = -1"), "'seed' must be >= 0"),
+        (("half_widths = [0.6, 0.6, 0.3]", "half_widths = [0.6, 0.0, 0.3]"), "'half_widths' must be positive"),
+        (("amplitude_fraction = [0.25, 0.75]", "amplitude_fraction = [0.75, 0.25]"), "'amplitude_fraction' must be"),
+        (("amplitude_fraction = [0.25, 0.75]", "amplitude_fraction = [0.0, 0.5]"), "'amplitude_fraction' must be"),
+        (("amplitude_fraction = [0.25, 0.75]", "amplitude_fraction = [0.5, 1.5]"), "'amplitude_fraction' must be"),
+        (("speed = 0.5", "speed = 0.0"), "'speed' must be positive"),
+        (("speed = 0.5", "speed = 500.0"), "'speed' gives a target a frequency of .* Nyquist"),
+        (("frequency_ratio = 2.0", "frequency_ratio = 0.5"), "'frequency_ratio' must be at least 1"),
+        (("min_separation = 0.2", "min_separation = -0.2"), "'min_separation' must be >= 0"),
+        # the box's diagonal is 1.8 m: no second target can start 2 m from the first
+        (("min_separation = 0.2", "min_separation = 2.0"), "cannot place target 1 of 12 at least 2 m"),
+        (("min_separation = 0.2\n", ""), "missing key 'min_separation'"),
+        (("seed = 3", "seed = 3\nshape = 'ball'"), "unknown key 'shape'"),
+    ],
+)
+def test_bad_swarms_give_one_line_input_errors(tmp_path, edit, match):
+    text = SWARM.replace(*edit, 1)
+    assert text != SWARM
+    p = write(tmp_path, NO_TARGETS + text)
+    with pytest.raises(InputError, match=match) as e:
+        load_scenario(p)
+    msg = str(e.value)
+    assert "\n" not in msg and str(p) in msg and "[swarm]" in msg
+
+
+def test_no_targets_and_no_swarm_is_refused(tmp_path):
+    with pytest.raises(InputError, match=r"no \[\[targets\]\] and no \[swarm\]"):
+        load_scenario(write(tmp_path, NO_TARGETS))
