@@ -1,5 +1,5 @@
-"""Scenario files: the bundled Olympic and asymmetric scenarios, trajectories, the sines path and the
-seeded swarm, and strict loading."""
+"""Scenario files: the bundled scenarios (Olympic rings, asymmetric set, swarm, crossing groups), trajectories,
+the sines path and the seeded swarm, and strict loading."""
 
 import math
 
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from mnbv_opt.errors import InputError
-from mnbv_opt.sim.loop import sample_start
+from mnbv_opt.sim.loop import sample_start, simulate_run
 from mnbv_opt.sim.scenarios import bundled_scenario, load_scenario, problems_dir, resolve_scenario
 
 MINIMAL = """
@@ -74,7 +74,7 @@ def test_olympic_trajectories_speed_and_direction():
     assert np.allclose(centers.mean(axis=0), 0.0, atol=1e-12)
 
 
-@pytest.mark.parametrize("name", ["olympic_rings", "asymmetric_outlier_sim"])
+@pytest.mark.parametrize("name", ["olympic_rings", "asymmetric_outlier_sim", "swarm", "crossing"])
 def test_every_start_sees_every_target(name):
     s = bundled_scenario(name)
     X0 = s.truth(2)[0]
@@ -501,3 +501,56 @@ def test_bad_swarms_give_one_line_input_errors(tmp_path, edit, match):
 def test_no_targets_and_no_swarm_is_refused(tmp_path):
     with pytest.raises(InputError, match=r"no \[\[targets\]\] and no \[swarm\]"):
         load_scenario(write(tmp_path, NO_TARGETS))
+
+
+# ------------------------------------------------------------------- the swarm and crossing files
+@pytest.mark.parametrize("name", ["swarm", "crossing"])
+def test_new_bundled_scenarios_are_the_papers_setup_and_run(name):
+    s = bundled_scenario(name)
+    ref = bundled_scenario("olympic_rings")
+    cam = s.camera
+    assert (cam.width, cam.baseline, cam.fov_deg, cam.pixel_sigma) == (1024, 0.10, 70.0, ref.camera.pixel_sigma)
+    assert (s.fps, s.camera_speed, s.runs, s.frames, s.warmup_frames, s.objectives) == (
+        ref.fps, ref.camera_speed, ref.runs, ref.frames, ref.warmup_frames, ref.objectives)
+    assert s.planner_options == ref.planner_options
+    assert (s.planner, s.margin_sigmas, s.margin_floor) == (ref.planner, ref.margin_sigmas, ref.margin_floor)
+    assert all(p.kind == "sines" for p in s.targets)
+    assert max(p.max_speed for p in s.targets) == pytest.approx(0.5)  # the paper's target speed, at its peak
+    assert max(p.max_acceleration for p in s.targets) < s.acceleration_std
+    r = simulate_run(s, "supremum", 0, frames=5)
+    assert r.fov_violations == 0 and r.observed.all()
+
+
+def test_swarm_file_has_twenty_separated_targets():
+    s = bundled_scenario("swarm")
+    assert s.n == 20 and {p.group for p in s.targets} == {"swarm"}
+    X0 = s.truth(1)[0]
+    assert np.linalg.norm(X0[:, None] - X0[None], axis=-1)[np.triu_indices(20, 1)].min() >= 0.25
+    assert all(p.max_speed == pytest.approx(0.5, rel=1e-12) for p in s.targets)
+    # 3-D paths: every target moves along every axis
+    assert all(np.all(p.amplitude > 0) for p in s.targets)
+
+
+def test_crossing_groups_cross_at_least_twice():
+    """Two groups; each time one group lies wholly on one side of the other in world x and later
+    wholly on the other side counts as a crossing: at least two per run, as many as the groups'
+    period gives (seen from ±y, the groups' images pass through each other as often)."""
+    s = bundled_scenario("crossing")
+    groups = sorted({p.group for p in s.targets})
+    assert len(groups) == 2
+    X = s.truth()
+    idx = [[i for i, p in enumerate(s.targets) if p.group == g] for g in groups]
+    assert len(idx[0]) == len(idx[1]) == 3
+    xa, xb = X[:, idx[0], 0], X[:, idx[1], 0]
+    side = np.where(xa.min(axis=1) > xb.max(axis=1), 1, np.where(xa.max(axis=1) < xb.min(axis=1), -1, 0))
+    seq = side[side != 0]
+    swaps = int(np.count_nonzero(np.diff(seq)))
+    assert swaps >= 2, swaps
+    # as many as the sine gives: the groups meet at T/4 + k T/2 (phases 90° and 270°) within the run
+    T = 1.0 / s.targets[0].frequency[0]
+    last = s.times()[-1]
+    assert swaps == int(np.floor((last - T / 4) / (T / 2))) + 1
+    # the centroid of all six stays put; no two targets come closer than 0.2 m
+    np.testing.assert_allclose(X.mean(axis=1), 0.0, atol=1e-12)
+    iu, ju = np.triu_indices(s.n, 1)
+    assert np.linalg.norm(X[:, iu] - X[:, ju], axis=-1).min() >= 0.2
