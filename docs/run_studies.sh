@@ -14,6 +14,8 @@ W="--workers 2 --force --quiet"
 # the filter's noise models, from calibration runs (no planner, no closed-loop study)
 mnbv tune-filter olympic_rings --out docs/tuning/olympic_rings --quiet > /dev/null
 mnbv tune-filter asymmetric_outlier_sim --out docs/tuning/asymmetric_outlier_sim --quiet > /dev/null
+mnbv tune-filter swarm --out docs/tuning/swarm --quiet > /dev/null
+mnbv tune-filter crossing --out docs/tuning/crossing --quiet > /dev/null
 
 # the paper's study at the tuned set-up, both realizations, and with the paper's sigma / the old frame stop
 mnbv simulate olympic_rings --runs 100 $W --out $F/olympic_rings/flow --animate

@@ -190,7 +190,7 @@ def test_warmup_must_leave_frames():
         tune_filter(short(30, 10).replace(warmup=40 / FPS), ranges=(2.0,), q_grid=(0.2,), runs=1)
 
 
-@pytest.mark.parametrize("name", ["olympic_rings", "asymmetric_outlier_sim"])
+@pytest.mark.parametrize("name", ["olympic_rings", "asymmetric_outlier_sim", "swarm", "crossing"])
 def test_docs_report_is_what_its_tuning_json_renders(name):
     """docs/tuning/<name>/tuning.md and its copy in docs/tuning.md are the rendering of the saved
     tuning.json (the report was not edited by hand), and the JSON is the bundled scenario's,
@@ -218,7 +218,7 @@ def test_a_wiener_scenario_is_searched_in_its_own_form_and_unit():
     assert [f.loglik for f in r.chosen.grid] != [f.loglik for f in jerk.chosen.grid]
 
 
-@pytest.mark.parametrize("name", ["olympic_rings", "asymmetric_outlier_sim"])
+@pytest.mark.parametrize("name", ["olympic_rings", "asymmetric_outlier_sim", "swarm", "crossing"])
 def test_bundled_scenarios_use_the_tuned_noise_models(name):
     """The scenario's pixel noise and q are the calibration's choice (q to three significant digits)."""
     d = json.loads((ROOT / "docs" / "tuning" / name / "tuning.json").read_text())
