@@ -17,6 +17,9 @@ mnbv tune-filter asymmetric_outlier_sim --out docs/tuning/asymmetric_outlier_sim
 mnbv tune-filter swarm --out docs/tuning/swarm --quiet > /dev/null
 mnbv tune-filter crossing --out docs/tuning/crossing --quiet > /dev/null
 
+# the bundled scenarios' trajectories (docs/scenarios.md)
+python -m mnbv_opt.viz.scenario olympic_rings asymmetric_outlier_sim swarm crossing --out docs/figures/scenarios > /dev/null
+
 # the paper's study at the tuned set-up, both realizations, and with the paper's sigma / the old frame stop
 mnbv simulate olympic_rings --runs 100 $W --out $F/olympic_rings/flow --animate
 mnbv simulate olympic_rings --runs 100 $W --out $F/olympic_rings/nlp --realization nlp
