@@ -49,15 +49,18 @@ it is an upper bound. Amplitudes and frequencies must be >= 0 and every frequenc
 frequency ``fps / 2`` (the frames would alias a faster sine).
 
 Swarms: ``[swarm]`` expands at load time into ``count`` "sines" targets (:class:`Swarm`); target i
-draws its numbers from ``numpy.random.default_rng(numpy.random.SeedSequence(seed, spawn_key=(i,)))``,
-only by ``Generator.random`` (uniform on [0, 1), whose stream NumPy keeps stable), twelve per try:
+draws its numbers from ``Generator(PCG64(SeedSequence(seed, spawn_key=(i,))))`` (the bit generator of
+``default_rng`` today, named so that a change of NumPy's default cannot change the swarm) and only
+by ``Generator.random``, the plainest transform (uniform on [0, 1)), twelve per try:
 per axis the amplitude ``a_j = h_j (lo + (hi - lo) u)``, a relative frequency ``m_j = 1 + (r - 1) u``,
 the phase ``φ_j = 2π u`` and the centre ``c_j = center_j + (h_j - a_j)(2u - 1)`` (so the path stays in
 the box ``center ± h``, h the half-widths); the frequencies are then ``f_j = s m_j`` with the one s
 that makes the path's peak speed ``‖(a_j 2π f_j)_j‖`` equal to ``speed``. A try is kept when the
 target's start point ``x(0)`` is at least ``min_separation`` from every earlier target's; after
 ``max_tries`` rejected tries of one target the file is refused. Target i depends only on the seed
-and targets 0..i-1, so a larger count adds targets and keeps the first ones.
+and targets 0..i-1, so a larger count adds targets and keeps the first ones. NumPy promises the same
+stream only for the same build on the same machine; ``tests/sim/test_tuning.py`` checks that the
+bundled swarm still expands to the paths its noise models were tuned on.
 """
 
 from __future__ import annotations
@@ -189,7 +192,7 @@ class Swarm:
         h = np.asarray(self.half_widths, float)
         out, starts = [], []
         for i in range(self.count):
-            rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(i,)))
+            rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(self.seed, spawn_key=(i,))))
             for _ in range(self.max_tries):
                 u = rng.random(12)
                 a = h * (lo + (hi - lo) * u[0:3])

@@ -226,3 +226,16 @@ def test_bundled_scenarios_use_the_tuned_noise_models(name):
     assert scn.camera.pixel_sigma == pytest.approx(d["choice"]["sigma_px"], rel=1e-12)
     assert scn.q == float(f"{d['choice']['q']:.3g}")
     assert f"mnbv tune-filter {name}" in (ROOT / "problems" / f"{name}.toml").read_text()
+
+
+@pytest.mark.parametrize("name", ["olympic_rings", "asymmetric_outlier_sim", "swarm", "crossing"])
+def test_saved_calibration_is_of_the_scenario_as_it_loads_today(name):
+    """The calibration cameras saved in tuning.json are where calibration_runs puts them for the
+    bundled scenario now. They depend on every path (the centroid of the run, and which directions
+    keep all targets in view), so a changed path, e.g. a swarm drawn differently by another NumPy
+    build from its [swarm] table, fails here: the noise models must then be tuned again."""
+    d = json.loads((ROOT / "docs" / "tuning" / name / "tuning.json").read_text())
+    scn = bundled_scenario(name)
+    assert d["targets"] == scn.n
+    cal = calibration_runs(scn, d["ranges_m"], d["directions"], seed=d["seed"])
+    np.testing.assert_allclose(cal.positions, d["camera_positions_m"], rtol=0, atol=1e-9)
