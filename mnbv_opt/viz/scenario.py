@@ -2,8 +2,8 @@
 
 :func:`fig_trajectories` draws one scenario's paths over a run: a 3-D view, the front (x-z, seen
 from −y) and top (x-y) projections, and x against time, where a back-and-forth motion and two groups
-crossing show as curves that swap order. ``python -m mnbv_opt.viz.scenario NAME ... --out DIR``
-writes ``DIR/<name>.png`` (and ``.pdf``) for bundled scenarios or scenario files.
+crossing show as curves that swap order. ``python -m mnbv_opt.viz.scenario NAMES --out DIR`` (NAMES:
+bundled scenarios or scenario files) writes ``DIR/<name>.png`` and ``.pdf`` for each (:func:`main`).
 """
 
 from __future__ import annotations
@@ -130,7 +130,8 @@ def fig_trajectories(scn, path=None, frames: int | None = None, title: str | Non
 
 
 def main(argv=None) -> int:
-    """``python -m mnbv_opt.viz.scenario NAME ... [--out DIR]``: one figure per scenario."""
+    """The command ``python -m mnbv_opt.viz.scenario NAMES [--out DIR]``: one figure per scenario
+    (NAMES: bundled scenario names or scenario files); returns the exit code (2 on bad input)."""
     from mnbv_opt.errors import InputError
     from mnbv_opt.sim.scenarios import resolve_scenario
 
