@@ -123,7 +123,7 @@ def _vec(v, name) -> np.ndarray:
 class Realization:
     """A realized pose and how it was reached.
 
-    status : the method's own word ("converged", "travel_limit", "max_iter", Ipopt's return status, ...).
+    status : the method's own word ("converged", "travel_limit", "turn_limit", "max_iter", Ipopt's return status, ...).
     success : whether the pose is a valid answer (feasible, method terminated normally).
     psi, psi_hat : (13) and (19) at the returned pose; min_fov_margin : smallest signed slack of (14)
     over all targets, metres (> 0: all in view). iterations, seconds : the method's effort.
