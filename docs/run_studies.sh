@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Every study, sweep and calibration whose numbers appear in README.md and docs/: run from the
-# repository's root (about 30 minutes on 2 cores). Each command writes its folder's summary.json /
-# sweep.json / tuning.json and figures; `python -m mnbv_opt.docs_report --write` then rewrites the
+# repository's root (about an hour on 2 cores). Each command writes its folder's summary.json /
+# sweep.json / tuning.json and figures; `python -m mnbv_opt.sim.report --write` then rewrites the
 # generated blocks of README.md and docs/*.md from those files (a test checks they agree).
 #
 # The plan was fixed before any of these ran: the tuned set-up (the bundled scenarios: sigma and q
@@ -37,6 +37,9 @@ for s in olympic_rings asymmetric_outlier_sim; do
   mnbv plot $F/$s/flow $F/$s/nlp --out $F/$s/compare_realizations
   mnbv plot $F/$s/flow $F/$s/flow_view_tol --labels "floor stop,view_tol stop" --out $F/$s/compare_frame_stops
 done
+# the planner comparison (docs/studies.md): the paper's planner against baselines on four scenarios,
+# its rules in problems/studies/baselines.toml
+mnbv study baselines --workers 2 --force --quiet --out docs/studies/baselines > /dev/null
 
 # sensitivity around the tuned set-up (one parameter at a time; rho does not enter the NLP)
 mnbv sweep olympic_rings --vary filter.q=0.1,0.36,1,3,10 --vary camera.pixel_sigma=0.288675134594813,1 \
