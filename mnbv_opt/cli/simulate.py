@@ -75,7 +75,7 @@ def add_simulate_parsers(sub) -> None:
                      help="the paper's planner's realization: the barrier flow ('flow', default; 'barrier' is the same) "
                           "or the Ipopt NLP with the frame's travel as a constraint")
     sim.add_argument("--planner", choices=sorted(PLANNERS), default=None,
-                     help="the planner (default: the scenario's [planner] kind; another kind runs with its default options)")
+                     help="the planner (default: the scenario's [planner] kind; another kind runs with its defaults and the options it shares with the scenario's, e.g. the frame stop)")
     sim.add_argument("--out", default=None, metavar="DIR", help="output directory (default: results/<scenario name>)")
     add_set_option(sim)
     add_study_options(sim)
@@ -158,11 +158,11 @@ def _claims(summary: dict) -> list[str]:
 
 
 def cmd_simulate(args) -> int:
-    from mnbv_opt.sim.scenarios import format_overrides, resolve_scenario
+    from mnbv_opt.sim.scenarios import format_overrides, resolve_scenario, with_planner
 
     scn = resolve_scenario(args.scenario, args.overrides)
     if args.planner is not None and args.planner != scn.planner:
-        scn = scn.replace(planner=args.planner, planner_options=PLANNERS[args.planner].Options())
+        scn = with_planner(scn, args.planner)
     objectives = None if args.objective == "both" else (args.objective,)
     out = Path(args.out) if args.out else Path("results") / scn.name
     summary = _run(scn, objectives, args, out, realization=args.realization, seed=args.seed)

@@ -40,11 +40,10 @@ it may turn.
 
 from __future__ import annotations
 
-import inspect
 import math
 import sys
 import time
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 
 from mnbv_opt.errors import InputError
@@ -53,7 +52,7 @@ from mnbv_opt.planners.base import planner_class
 from mnbv_opt.sim import store
 from mnbv_opt.sim.montecarlo import StudyAborted, StudyInterrupted, check_workers, run_study, study_fingerprint
 from mnbv_opt.sim.results import portable_source, save_study
-from mnbv_opt.sim.scenarios import Scenario, _scenario_path, load_scenario, problems_dir
+from mnbv_opt.sim.scenarios import Scenario, _scenario_path, load_scenario, problems_dir, with_planner
 from mnbv_opt.sim.sweep_points import UNSAFE_CHARS
 
 #: where the bundled study files live, under problems/
@@ -223,52 +222,9 @@ def entry_scenario(spec: StudySpec, entry: ScenarioEntry) -> Scenario:
 
 
 def planner_scenario(scn: Scenario, entry: PlannerEntry) -> Scenario:
-    """``scn`` with the entry's planner: options read from the entry's table on top of the
-    scenario's (same kind) or of the shared fields of the scenario's options (another kind)."""
-    cls = planner_class(entry.kind)
-    data = {k: v for k, v in entry.table.items()}
-    t = Table(data, f"{portable_source(scn.source)} [[planners]] {entry.label!r}")
-    base = _base_options(cls, scn)
-    try:
-        if base is not None and "base" in inspect.signature(cls.Options.from_table).parameters:
-            options = cls.Options.from_table(t, base)
-        else:
-            options = cls.Options.from_table(t)
-        t.done()
-    except InputError as e:
-        msg = str(e)
-        raise InputError(msg if t.where in msg else f"{t.where}: {msg}") from None
-    return scn.replace(planner=entry.kind, planner_options=options)
-
-
-def _base_options(cls, scn: Scenario):
-    """The options a planner of class ``cls`` starts from in scenario ``scn``: the scenario's own
-    (same class), or its defaults with the fields it shares with the scenario's options copied
-    (where the copy is valid for it), or None (its defaults)."""
-    so = scn.planner_options
-    if type(so) is cls.Options:
-        return so
-    try:
-        mine = {f.name for f in fields(cls.Options)}
-        theirs = {f.name: getattr(so, f.name) for f in fields(so)}
-    except TypeError:
-        return None
-    shared = {k: v for k, v in theirs.items() if k in mine}
-    if not shared:
-        return None
-    default = cls.Options()
-    keep = {}
-    for k, v in shared.items():  # copy the shared fields one by one: a field the class fixes keeps its value
-        try:
-            cls.Options(**{**_fields_of(default), **keep, k: v})
-        except (InputError, TypeError, ValueError):
-            continue
-        keep[k] = v
-    return cls.Options(**{**_fields_of(default), **keep})
-
-
-def _fields_of(options) -> dict:
-    return {f.name: getattr(options, f.name) for f in fields(options) if f.init}
+    """``scn`` with the entry's planner (:func:`~mnbv_opt.sim.scenarios.with_planner`: options read
+    from the entry's table on top of the scenario's, or of the fields they share)."""
+    return with_planner(scn, entry.kind, entry.table, where=f"{portable_source(scn.source)} [[planners]] {entry.label!r}")
 
 
 def study_objective(scn: Scenario) -> tuple | None:

@@ -225,9 +225,11 @@ def _p(p) -> str:
     return f"{p:.1e}" if p < 1e-3 else f"{p:.3f}"
 
 
-def to_markdown(board: dict) -> str:
-    """The leaderboard in Markdown: per scenario, one table sorted by mean error."""
-    lines = [f"# Planner comparison: {board['study']}", ""]
+def to_markdown(board: dict, level: int = 1) -> str:
+    """The leaderboard in Markdown: per scenario, one table sorted by mean error; the title is a
+    heading of ``level``, each scenario one level below."""
+    h = "#" * level
+    lines = [f"{h} Planner comparison: {board['study']}", ""]
     if board["description"]:
         lines += [board["description"], ""]
     lines += [f"Study file {board['source']}; reference: **{board['reference']}**; "
@@ -238,7 +240,7 @@ def to_markdown(board: dict) -> str:
             "Wilcoxon p (Holm)"]
     for name, s in board["scenarios"].items():
         limit = "none" if s["max_turn_deg"] is None else f"{s['max_turn_deg']:.2f}°"
-        lines += [f"## {name}", "", f"{s['targets']} targets, {s['frames']} frames, warm-up {s['warmup_s']:.2f} s, "
+        lines += [f"{h}# {name}", "", f"{s['targets']} targets, {s['frames']} frames, warm-up {s['warmup_s']:.2f} s, "
                   f"seed {s['seed']}; per frame at most {1000 * s['max_travel_m']:.1f} mm of travel and {limit} of "
                   f"rotation ({s['source']}"
                   + (f", overrides {', '.join(f'{k}={v:g}' if isinstance(v, float) else f'{k}={v}' for k, v in s['overrides'].items())}"

@@ -20,6 +20,8 @@ so the prose's tables cannot drift from the study's files). The kinds:
     last column lists the sweep points (``SWEEP_DIR/sweep.json``) at which the claim fails.
 ``file PATH``
     a text file, verbatim (e.g. a ``sweep.md`` or ``tuning.md`` a command wrote).
+``code PATH``
+    a text file in a fenced code block (its suffix as the language), e.g. a study file.
 ``speed DIR``
     a study's time per frame and stage, wall time and throughput.
 ``tuning DIR ...``
@@ -29,6 +31,9 @@ so the prose's tables cannot drift from the study's files). The kinds:
     a column per scenario, each cell the mean error after the warm-up with its 95 % interval and the
     verdict against the reference by :data:`VERDICT_ALPHA` (:func:`comparison_table`), then the
     paired comparisons of ``pair_with``.
+``leaderboard-tables DIR``
+    the same comparison's full per-scenario tables (``leaderboard.md`` with its headings two levels
+    down, for a section of a document).
 """
 
 from __future__ import annotations
@@ -362,13 +367,23 @@ def render(args: str, root: Path) -> str:
             return (root / rest[0]).read_text().rstrip("\n")
         except OSError as e:
             raise InputError(f"{rest[0]}: cannot read ({e})") from None
+    if kind == "code" and len(rest) == 1:
+        try:
+            text = (root / rest[0]).read_text().rstrip("\n")
+        except OSError as e:
+            raise InputError(f"{rest[0]}: cannot read ({e})") from None
+        return f"```{Path(rest[0]).suffix.lstrip('.')}\n{text}\n```"
     if kind == "speed" and len(rest) == 1:
         return speed_table(_load(root / rest[0] / "summary.json"))
     if kind == "tuning" and rest:
         return tuning_table([root / d for d in rest])
     if kind == "leaderboard" and len(rest) == 1:
         return comparison_table(_load(root / rest[0] / "leaderboard.json"))
-    raise InputError(f"unknown report block {args!r} (kinds: study DIR, claims DIR [SWEEP ...], speed DIR, file PATH, tuning DIR ..., leaderboard DIR)")
+    if kind == "leaderboard-tables" and len(rest) == 1:
+        from mnbv_opt.sim.leaderboard import to_markdown
+
+        return to_markdown(_load(root / rest[0] / "leaderboard.json"), level=3).rstrip("\n")
+    raise InputError(f"unknown report block {args!r} (kinds: study DIR, claims DIR [SWEEP ...], speed DIR, file PATH, code PATH, tuning DIR ..., leaderboard DIR, leaderboard-tables DIR)")
 
 
 def update_text(text: str, root: Path) -> tuple[str, list[str]]:

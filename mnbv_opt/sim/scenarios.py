@@ -573,6 +573,66 @@ def _scenario_from(path: Path, data: dict) -> Scenario:
     )
 
 
+def with_planner(scn: Scenario, kind: str, table: dict | None = None, where: str | None = None) -> Scenario:
+    """``scn`` with planner ``kind``, its options read from ``table`` (the keys of a ``[planner]``
+    table of that kind; none: its defaults) on top of a base taken from the scenario:
+
+    - the scenario's own options when it already uses that kind (its tuned ``frame_stop``, ρ, ...);
+    - else the planner's defaults with every field it shares with the scenario's options copied over,
+      where the copy is valid for it (a subclass of the paper's planner keeps the scenario's frame
+      stop and ρ but its own fixed belief);
+    - else the planner's defaults.
+
+    ``where`` names the table in error messages."""
+    import inspect
+
+    cls = planner_class(kind)
+    t = Table(dict(table or {}), where or f"{scn.source} [planner] kind = {kind!r}")
+    base = _shared_options(cls, scn.planner_options)
+    try:
+        if base is not None and "base" in inspect.signature(cls.Options.from_table).parameters:
+            options = cls.Options.from_table(t, base)
+        elif base is not None and not table:
+            options = base
+        else:
+            options = cls.Options.from_table(t)
+        t.done()
+    except InputError as e:
+        msg = str(e)
+        raise InputError(msg if t.where in msg else f"{t.where}: {msg}") from None
+    return scn.replace(planner=kind, planner_options=options)
+
+
+def _shared_options(cls, so):
+    """The options a planner of class ``cls`` starts from next to options ``so`` (:func:`with_planner`)."""
+    from dataclasses import fields
+
+    if type(so) is cls.Options:
+        return so
+    try:
+        mine = {f.name for f in fields(cls.Options) if f.init}
+        shared = {f.name: getattr(so, f.name) for f in fields(so) if f.name in mine}
+    except TypeError:
+        return None
+    if not shared:
+        return None
+    default = cls.Options()
+    keep = {}
+    for k, v in shared.items():  # one by one: a field the class fixes (or refuses) keeps its default
+        try:
+            cls.Options(**{**_init_fields(default), **keep, k: v})
+        except (InputError, TypeError, ValueError):
+            continue
+        keep[k] = v
+    return cls.Options(**{**_init_fields(default), **keep})
+
+
+def _init_fields(options) -> dict:
+    from dataclasses import fields
+
+    return {f.name: getattr(options, f.name) for f in fields(options) if f.init}
+
+
 def problems_dir() -> Path:
     """The bundled ``problems/`` directory (:func:`mnbv_opt.io.tomlfile.bundled_dir`)."""
     d = bundled_dir()

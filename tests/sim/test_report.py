@@ -91,3 +91,36 @@ def test_the_docs_agree_with_the_files_they_name():
     assert blocks >= 5, "the README and docs should carry their numbers in generated blocks"
     assert main(["--root", str(ROOT), *map(str, files)]) == 0, (
         "README.md / docs/*.md disagree with the study files: run `python -m mnbv_opt.sim.report --write`")
+
+
+def _board():
+    def row(name, mean, p, diff, viol=0, ref=False):
+        cmp = None if ref else {"mean_error": {"mean_difference": diff, "mean_difference_ci95": [diff - 1e-4, diff + 1e-4],
+                                               "better_fraction": 0.5, "wilcoxon_p": p, "wilcoxon_p_holm": p},
+                                "worst_error": {"mean_difference": diff, "mean_difference_ci95": None,
+                                                "better_fraction": 0.5, "wilcoxon_p": p, "wilcoxon_p_holm": p}}
+        return {"planner": name, "mean_error_m": mean, "mean_error_ci95_m": [mean - 1e-4, mean + 1e-4],
+                "fov_violations": viol, "vs_reference": cmp, "runs": 10}
+
+    rows = [row("ref", 0.01, None, 0.0, ref=True), row("good", 0.005, 0.001, -0.005),
+            row("bad", 0.02, 0.01, 0.01, viol=3), row("same", 0.0101, 0.2, 0.0001)]
+    return {"reference": "ref", "planners": [{"label": r["planner"]} for r in rows],
+            "scenarios": {"s": {"targets": 5, "rows": rows}}}
+
+
+def test_comparison_table_gives_the_verdict_by_the_stated_rule():
+    from mnbv_opt.sim.report import VERDICT_ALPHA, comparison_table
+
+    assert VERDICT_ALPHA == 0.05
+    text = comparison_table(_board())
+    lines = {ln.split(" | ")[0].strip("| *").split("*")[0]: ln for ln in text.splitlines() if ln.startswith("| ")}
+    assert "(reference)" in lines["ref"]
+    assert lines["good"].endswith("better |") and "worse" in lines["bad"] and "3 FOV viol." in lines["bad"]
+    assert lines["same"].endswith("≈ |")
+
+
+def test_code_blocks_are_fenced(tmp_path):
+    from mnbv_opt.sim.report import render
+
+    (tmp_path / "a.toml").write_text("x = 1\n")
+    assert render("code a.toml", tmp_path) == "```toml\nx = 1\n```"

@@ -566,3 +566,20 @@ def test_crossing_groups_cross_at_least_twice():
     np.testing.assert_allclose(X.mean(axis=1), 0.0, atol=1e-12)
     iu, ju = np.triu_indices(s.n, 1)
     assert np.linalg.norm(X[:, iu] - X[:, ju], axis=-1).min() >= 0.2
+
+
+def test_with_planner_keeps_the_scenarios_shared_options():
+    from mnbv_opt.sim.scenarios import with_planner
+
+    scn = load_scenario("olympic_rings")
+    ind = with_planner(scn, "independent", {"realization": "nlp"})
+    o = ind.planner_options
+    assert ind.planner == "independent" and o.belief == "independent" and o.realization == "nlp"
+    assert o.frame_stop == scn.planner_options.frame_stop == "floor" and o.rho == scn.planner_options.rho
+    same = with_planner(scn, "mnbv", {"objective": "centroid"})
+    assert same.planner_options.frame_stop == "floor" and same.planner_options.objective == "centroid"
+    assert with_planner(scn, "static").planner_options == type(with_planner(scn, "static").planner_options)()
+    with pytest.raises(InputError, match="tries"):
+        with_planner(scn, "random", {"tries": 0})
+    with pytest.raises(InputError, match="belief"):
+        with_planner(scn, "independent", {"belief": "stereo"})
