@@ -16,8 +16,8 @@
 # %% [markdown]
 # # 05 — Does planning with the quantization model pay off?
 #
-# The paper's mNBV planner against baselines on the same targets, starts and pixel rounding (common
-# random numbers): cameras that move by a rule and only look at the targets (`static`, `orbit`,
+# The paper's mNBV planner against baselines on the same targets and starts (common random
+# numbers): cameras that move by a rule and only look at the targets (`static`, `orbit`,
 # `approach`, `random`), and the paper's planner believing a simpler measurement noise in its next
 # best view (`independent`: range and bearing errors uncorrelated; `isotropic`: σ_z(z)² I). The
 # committed study is `mnbv study baselines --out docs/studies/baselines` (the study file
@@ -80,7 +80,7 @@ display(Markdown(to_markdown(board)))
 # %% [markdown]
 # ## 3. A small study of one's own
 # The same machinery from Python: a study file with two scenarios and three planners, a few short
-# runs, in this process. `run_comparison` writes the same files as `mnbv study`.
+# runs (with a warm-up shortened to fit them), in this process. `run_comparison` writes the same files as `mnbv study`.
 
 # %%
 from mnbv_opt.sim.comparison import run_comparison
@@ -97,9 +97,11 @@ angular_speed_factor = 2.0
 
 [[scenarios]]
 name = "olympic_rings"
+set = {{ "scenario.warmup_s" = 0.5 }}
 
 [[scenarios]]
 name = "crossing"
+set = {{ "scenario.warmup_s" = 0.5 }}
 
 [[planners]]
 label = "paper (flow)"

@@ -17,7 +17,7 @@ def add_study_parser(sub) -> None:
     p = sub.add_parser(
         "study", help="a planner comparison: planners x scenarios x runs from a study file, and a leaderboard",
         description="Run every planner of a study file on every scenario with common random numbers (the same "
-                    "truths, starts and pixel rounding for each planner in a run) into OUT/<scenario>/<planner>/, "
+                    "truths and starts for each planner in a run) into OUT/<scenario>/<planner>/, "
                     "then write OUT/leaderboard.md, .csv, .json (with paired Wilcoxon tests against the reference "
                     "planner), curves.json and the figures fig_bars.png and fig_error_time_<scenario>.png.")
     p.add_argument("study", metavar="STUDY", help="a study .toml file, or the name of a bundled one (baselines)")
@@ -27,10 +27,10 @@ def add_study_parser(sub) -> None:
 
 
 def cmd_study(args) -> int:
-    from mnbv_opt.sim.comparison import load_study_file, run_comparison
+    from mnbv_opt.sim.comparison import folder_name, load_study_file, run_comparison
 
     spec = load_study_file(args.study, args.runs, args.frames)
-    out = Path(args.out) if args.out else Path("results") / spec.name
+    out = Path(args.out) if args.out else Path("results") / folder_name(spec.name)
     board = run_comparison(spec, out_dir=out, workers=args.workers, scheduler=args.scheduler,
                            worker_timeout=args.worker_timeout, resume=args.resume, force=args.force,
                            progress=not args.quiet, figures=not args.no_plots)

@@ -28,7 +28,7 @@ from abc import abstractmethod
 import numpy as np
 
 from mnbv_opt.errors import InputError
-from mnbv_opt.geometry import fov_signed, limit_rotation, look_at_rotation
+from mnbv_opt.geometry import fov_slack_min, limit_rotation, look_at_rotation
 from mnbv_opt.planners.base import Frame, Plan, Planner
 
 #: a move of at least (1 - this) times the travel limit ends the frame at the travel limit
@@ -37,9 +37,7 @@ TRAVEL_USED = 1e-9
 
 def slack_of(camera, X: np.ndarray, r: np.ndarray, R: np.ndarray) -> float:
     """The smallest signed slack (14) of world points X (n, 3) seen from the pose (r, R), metres."""
-    P = (X - r) @ R
-    sx, sy, sz = fov_signed(camera, P[:, 0], P[:, 1], P[:, 2])
-    return float(min(sx.min(), sy.min(), sz.min()))
+    return float(fov_slack_min(camera, (X - r) @ R).min())
 
 
 def look(frame: Frame, r: np.ndarray, c: np.ndarray) -> np.ndarray:

@@ -25,8 +25,8 @@ A planner of the scenario's own kind starts from the scenario's planner options 
 ``frame_stop``, ρ, ...) and changes the keys its table gives; another kind starts from its defaults
 (a planner whose options share fields with the scenario's, e.g. one subclassing the paper's, inherits
 those). Every planner of a scenario runs with the scenario's seed, so run i of every planner has the
-same true trajectories, start pose and pixel rounding (common random numbers,
-:mod:`mnbv_opt.sim.loop`); the loop's safety margin and motion limits are the scenario's, the same
+same true trajectories and start pose (common random numbers, :mod:`mnbv_opt.sim.loop`; the pixel
+rounding is the same deterministic rule, applied at each planner's own poses); the loop's safety margin and motion limits are the scenario's, the same
 for all. Each (scenario, planner) is a Monte Carlo study (:func:`~mnbv_opt.sim.montecarlo.run_study`)
 written to ``OUT/<scenario>/<planner folder>/`` as ``mnbv simulate --out`` writes one, so resume,
 force, interrupts and Dask work as they do there; then the leaderboard
@@ -196,6 +196,7 @@ def load_study_file(arg, runs: int | None = None, frames: int | None = None) -> 
         names.append(scn.name)
         for p in spec.planners:
             planner_scenario(scn, p)
+    study_cells(spec, ".")  # the runs and frames each scenario gets
     return spec
 
 
@@ -215,6 +216,9 @@ def entry_scenario(spec: StudySpec, entry: ScenarioEntry) -> Scenario:
     """The scenario of a study entry: its file with the entry's overrides and, with the study's
     ``angular_speed_factor``, ``camera.angular_speed = degrees(factor · speed / start radius)``."""
     scn = load_scenario(entry.source, entry.overrides)
+    if spec.angular_speed_factor is not None and math.isfinite(scn.camera_angular_speed):
+        raise InputError(f"{portable_source(scn.source)}: the scenario sets camera.angular_speed and the study gives "
+                         "angular_speed_factor; give one of them")
     if spec.angular_speed_factor is not None:
         omega = math.degrees(spec.angular_speed_factor * scn.camera_speed / scn.start_radius)
         scn = load_scenario(entry.source, entry.overrides + (("camera.angular_speed", omega),))
@@ -253,6 +257,15 @@ def study_cells(spec: StudySpec, out_dir) -> list[Cell]:
     cells = []
     for e in spec.scenarios:
         scn0 = entry_scenario(spec, e)
+        runs = scn0.runs if spec.runs is None else spec.runs
+        if runs < 2:
+            raise InputError(f"{portable_source(scn0.source)}: a comparison needs at least 2 runs per planner "
+                             f"(paired tests), the scenario gives {runs}; set [study] runs")
+        frames = scn0.frames if spec.frames is None else spec.frames
+        if frames <= scn0.warmup_frames:
+            raise InputError(f"{portable_source(scn0.source)}: {frames} frames per run leave nothing after the "
+                             f"warm-up ({scn0.warmup_frames} frames); give more frames or a shorter "
+                             "scenario.warmup_s")
         for p in spec.planners:
             scn = planner_scenario(scn0, p)
             objs = study_objective(scn)

@@ -9,17 +9,19 @@ Per run i of a planner (frames after the warm-up, the scenario's ``warmup_s``):
 
 A row gives their means over runs with 95 % Student-t intervals (:func:`~mnbv_opt.sim.results.mean_ci95`),
 the field-of-view violations (target-frames out of the true view, and the runs that had any), the
-camera's rotation and path per frame (mean and largest), and the planner's time per frame (CPU
-seconds of the runs over their frames: a measurement, the only part that differs between two runs
-of one study).
+camera's rotation and path per frame (mean and largest), and two times per frame: the planner's
+(its plan and realize stages, over the frames that plan) and the whole frame's (observe, filter,
+plan; a run's wall time in its worker over its frames). The times are measurements of the machine,
+the only entries that differ between two runs of one study (:data:`TIMING_KEYS`; with one worker
+the first run also pays for building the compiled graphs).
 
 Paired comparison with the reference (the same runs: common random numbers): the differences
 ``d_i = e_i - e_i^ref`` (and of ``w_i``), their mean with its 95 % t-interval, the fraction of runs in
 which the planner is better (``d_i < 0``), and the two-sided Wilcoxon signed-rank test of ``d`` (scipy,
 zero differences dropped, exact or normal approximation as scipy chooses), its p-value and the
 p-value adjusted by Holm's step-down method over the planners of the scenario (the family of the
-scenario's comparisons with the reference). A planner that is the reference, or whose differences are
-all zero, has no test (None). A planner with ``pair_with`` gets a second paired comparison, with that
+scenario's comparisons with the reference; a planner whose differences are all zero has no test,
+p None, and counts in the family with p = 1). The reference has no comparison (None). A planner with ``pair_with`` gets a second paired comparison, with that
 planner (``vs_pair``; e.g. the same realization of the paper's planner), not Holm-adjusted (one
 planned comparison each).
 """
@@ -39,13 +41,14 @@ from mnbv_opt.sim.results import load_study, mean_ci95, portable_source, warmup_
 
 LEADERBOARD = "leaderboard.json"
 #: the row entries that are measurements of the machine (left out when two leaderboards are compared)
-TIMING_KEYS = ("ms_per_frame",)
+TIMING_KEYS = ("plan_ms_per_frame", "frame_ms_per_frame")
 
 
 def run_metrics(d: dict, warmup_frames: int) -> dict:
     """The per-run metrics of one cell's arrays (the saved ``<objective>.npz``): ``mean_error``,
     ``worst_error``, ``trace`` (R,) after the warm-up, ``violations`` (R,), ``turn_deg`` and
-    ``path_m`` (R, F-1), ``seconds`` (R,) and the frames F."""
+    ``path_m`` (R, F-1), ``seconds`` (R,: each run's wall time in its process), ``plan_seconds`` (R,: its
+    planner's, the plan and realize stages) and the frames F."""
     err, tr = np.asarray(d["error"], float), np.asarray(d["trace"], float)
     R, F, _ = err.shape
     w = warmup_index(warmup_frames, F)
@@ -57,6 +60,7 @@ def run_metrics(d: dict, warmup_frames: int) -> dict:
         "turn_deg": np.asarray(d["turn_deg"], float)[:, :-1],
         "path_m": np.asarray(d["path_length"], float)[:, :-1],
         "seconds": np.asarray(d["run_seconds"], float),
+        "plan_seconds": np.asarray(d["stage_seconds"], float)[:, 2:].sum(axis=1),  # plan + realize stages
         "frames": F,
         "error_curve": err.mean(axis=2),  # (R, F)
         "worst_curve": err.max(axis=2),  # (R, F)
@@ -77,11 +81,21 @@ def holm(p_values) -> list:
     return out
 
 
+def hodges_lehmann(d) -> float:
+    """The Hodges–Lehmann estimate of the centre of paired differences d: the median of the Walsh
+    averages ``(d_i + d_j)/2``, i ≤ j — the location the signed-rank test is about (its sign gives
+    the direction of a significant Wilcoxon test; the mean can point the other way when a few runs
+    are far off)."""
+    d = np.asarray(d, float).reshape(-1)
+    i, j = np.triu_indices(d.size)
+    return float(np.median(0.5 * (d[i] + d[j])))
+
+
 def paired(x: np.ndarray, ref: np.ndarray) -> dict:
     """The paired comparison of per-run values x with the reference's (module docstring)."""
     d = np.asarray(x, float) - np.asarray(ref, float)
     out = {"mean_difference": float(d.mean()), "mean_difference_ci95": mean_ci95(d),
-           "better_fraction": float((d < 0).mean()), "wilcoxon_p": None}
+           "hodges_lehmann": hodges_lehmann(d), "better_fraction": float((d < 0).mean()), "wilcoxon_p": None}
     if np.any(d != 0) and d.size >= 2:
         from scipy.stats import wilcoxon
 
@@ -107,7 +121,8 @@ def _row(label: str, kind: str, objective, m: dict, ref: dict | None) -> dict:
         "max_turn_per_frame_deg": float(m["turn_deg"].max()),
         "mean_path_per_frame_m": float(m["path_m"].mean()),
         "max_path_per_frame_m": float(m["path_m"].max()),
-        "ms_per_frame": float(1e3 * m["seconds"].sum() / (R * m["frames"])),
+        "plan_ms_per_frame": float(1e3 * m["plan_seconds"].sum() / (R * (m["frames"] - 1))),
+        "frame_ms_per_frame": float(1e3 * m["seconds"].sum() / (R * m["frames"])),
     }
     if ref is not None:
         if ref["mean_error"].size != R:
@@ -142,7 +157,10 @@ def leaderboard(spec, cells, wall_seconds: float | None = None) -> dict:
                 "planner": other, "mean_error": paired(m["mean_error"], metrics[other][2]["mean_error"]),
                 "worst_error": paired(m["worst_error"], metrics[other][2]["worst_error"])}
         for key in ("mean_error", "worst_error"):
-            adj = holm([None if r["vs_reference"] is None else r["vs_reference"][key]["wilcoxon_p"] for r in rows])
+            # a planner with no difference from the reference at all is in the family with p = 1
+            adj = holm([None if r["vs_reference"] is None else
+                        (1.0 if r["vs_reference"][key]["wilcoxon_p"] is None else r["vs_reference"][key]["wilcoxon_p"])
+                        for r in rows])
             for r, a in zip(rows, adj, strict=True):
                 if r["vs_reference"] is not None:
                     r["vs_reference"][key]["wilcoxon_p_holm"] = a
@@ -235,7 +253,7 @@ def to_markdown(board: dict, level: int = 1) -> str:
     lines += [f"Study file {board['source']}; reference: **{board['reference']}**; "
               f"{_runs_text(board)}.", ""]
     head = ["rank", "planner", "mean error (cm)", "95 % CI", "worst target (cm)", "95 % CI", "trace (cm²)",
-            "FOV viol. (runs)", "turn/frame mean / max (°)", "path/frame (mm)", "ms/frame",
+            "FOV viol. (runs)", "turn/frame mean / max (°)", "path/frame (mm)", "plan / frame ms",
             "Δ mean vs ref. (cm), 95 % CI", "better in", "Wilcoxon p (Holm)", "Δ worst vs ref. (cm)",
             "Wilcoxon p (Holm)"]
     for name, s in board["scenarios"].items():
@@ -262,7 +280,8 @@ def to_markdown(board: dict, level: int = 1) -> str:
                      _cm(r["worst_error_m"]), _ci(r["worst_error_ci95_m"]), f"{1e4 * r['mean_trace_m2']:.3f}",
                      f"{r['fov_violations']} ({r['runs_with_violations']})",
                      f"{r['mean_turn_per_frame_deg']:.2f} / {r['max_turn_per_frame_deg']:.2f}",
-                     f"{1000 * r['mean_path_per_frame_m']:.1f}", f"{r['ms_per_frame']:.2f}", *cmp_cells]
+                     f"{1000 * r['mean_path_per_frame_m']:.1f}",
+                     f"{r['plan_ms_per_frame']:.2f} / {r['frame_ms_per_frame']:.2f}", *cmp_cells]
             lines.append("| " + " | ".join(cells) + " |")
         pairs = [r for r in s["rows"] if r.get("vs_pair")]
         if pairs:
@@ -281,10 +300,11 @@ def to_markdown(board: dict, level: int = 1) -> str:
     lines += ["Errors over the frames after the warm-up: mean over targets, and the worst target per frame; averaged "
               "over runs with 95 % Student-t intervals over the per-run values. FOV viol.: target-frames outside the "
               "true field of view (runs with any). Δ vs ref.: the paired per-run difference from the reference planner "
-              "(same truths, starts and pixel rounding), negative = better; better in: the runs in which the planner's "
+              "(same truths and starts), negative = better; better in: the runs in which the planner's "
               "mean error is lower; Wilcoxon: two-sided signed-rank test of the differences, Holm-adjusted over the "
-              "scenario's planners in brackets. ms/frame: CPU time of a run over its frames (a measurement of this "
-              "machine).", ""]
+              "scenario's planners in brackets. plan / frame ms: the planner's time per frame (plan and realize) and "
+              "the whole frame's (observe, filter, plan), measurements of this machine: the only entries that differ "
+              "between two runs of the study.", ""]
     return "\n".join(lines)
 
 
@@ -303,9 +323,13 @@ CSV_HEAD = ("scenario", "rank", "planner", "kind", "objective", "reference", "ru
             "mean_error_ci95_low_m", "mean_error_ci95_high_m", "worst_error_m", "worst_error_ci95_low_m",
             "worst_error_ci95_high_m", "mean_trace_m2", "fov_violations", "runs_with_violations",
             "mean_turn_per_frame_deg", "max_turn_per_frame_deg", "mean_path_per_frame_m", "max_path_per_frame_m",
-            "ms_per_frame", "mean_error_difference_m", "mean_error_better_fraction", "mean_error_wilcoxon_p",
-            "mean_error_wilcoxon_p_holm", "worst_error_difference_m", "worst_error_wilcoxon_p",
-            "worst_error_wilcoxon_p_holm")
+            "plan_ms_per_frame", "frame_ms_per_frame", *[f"{k}_{c}" for k in ("mean_error", "worst_error") for c in
+                                                         ("difference_m", "difference_ci95_low_m", "difference_ci95_high_m",
+                                                          "hodges_lehmann_m", "better_fraction", "wilcoxon_p",
+                                                          "wilcoxon_p_holm")],
+            "pair_with", *[f"pair_{k}_{c}" for k in ("mean_error", "worst_error") for c in
+                           ("difference_m", "difference_ci95_low_m", "difference_ci95_high_m", "hodges_lehmann_m",
+                            "better_fraction", "wilcoxon_p")])
 
 
 def to_csv(board: dict) -> str:
@@ -317,18 +341,25 @@ def to_csv(board: dict) -> str:
     def c(v):
         return "" if v is None else (repr(v) if isinstance(v, float) else v)
 
+    def cmp(v, holm_too=True):
+        v = v or {}
+        ci = v.get("mean_difference_ci95") or (None, None)
+        out = [c(v.get("mean_difference")), c(ci[0]), c(ci[1]), c(v.get("hodges_lehmann")), c(v.get("better_fraction")),
+               c(v.get("wilcoxon_p"))]
+        return out + ([c(v.get("wilcoxon_p_holm"))] if holm_too else [])
+
     for name, s in board["scenarios"].items():
         for r in s["rows"]:
             v = r["vs_reference"] or {}
-            me, we = v.get("mean_error", {}), v.get("worst_error", {})
+            pv = r.get("vs_pair") or {}
             ci, wci = r["mean_error_ci95_m"] or (None, None), r["worst_error_ci95_m"] or (None, None)
             w.writerow([name, r["rank"], r["planner"], r["kind"], c(r["objective"]), r["reference"], r["runs"],
                         c(r["mean_error_m"]), c(ci[0]), c(ci[1]), c(r["worst_error_m"]), c(wci[0]), c(wci[1]),
                         c(r["mean_trace_m2"]), r["fov_violations"], r["runs_with_violations"],
                         c(r["mean_turn_per_frame_deg"]), c(r["max_turn_per_frame_deg"]), c(r["mean_path_per_frame_m"]),
-                        c(r["max_path_per_frame_m"]), c(r["ms_per_frame"]), c(me.get("mean_difference")),
-                        c(me.get("better_fraction")), c(me.get("wilcoxon_p")), c(me.get("wilcoxon_p_holm")),
-                        c(we.get("mean_difference")), c(we.get("wilcoxon_p")), c(we.get("wilcoxon_p_holm"))])
+                        c(r["max_path_per_frame_m"]), c(r["plan_ms_per_frame"]), c(r["frame_ms_per_frame"]),
+                        *cmp(v.get("mean_error")), *cmp(v.get("worst_error")), c(pv.get("planner")),
+                        *cmp(pv.get("mean_error"), False), *cmp(pv.get("worst_error"), False)])
     return buf.getvalue()
 
 

@@ -36,7 +36,8 @@ random numbers, its own stream. Run ``i`` draws the start from ``np.random.SeedS
 spawn_key=(i,))`` — the i-th child of ``SeedSequence(seed).spawn`` — and hands the planner
 ``SeedSequence(seed, spawn_key=(i, 1))`` (:meth:`~mnbv_opt.planners.base.Planner.reset`), so results
 do not depend on how runs are spread over workers, and every planner and objective sees the same
-truths, starts and pixel roundings (common random numbers).
+truths and starts (common random numbers; the observations are the same deterministic rounding,
+at each planner's own poses).
 
 Motion limits: the plan's pose may be at most ``max_travel = speed / fps`` from the current one and
 turn at most ``max_turn = angular_speed / fps`` (none by default); the run records the travel and

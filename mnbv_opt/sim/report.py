@@ -59,8 +59,8 @@ VARIANTS = {
 #: a correlation "reaches" the paper's when it is at least the paper's value minus this
 CORRELATION_SLACK = 0.05
 #: a planner is better / worse than a comparison's reference when the Wilcoxon test's p-value
-#: (Holm-adjusted over the scenario's planners) is below this and the mean paired difference is
-#: negative / positive; otherwise the two are not told apart ("≈")
+#: (Holm-adjusted over the scenario's planners) is below this and the Hodges-Lehmann estimate of the
+#: paired differences is negative / positive; otherwise the two are not told apart ("≈")
 VERDICT_ALPHA = 0.05
 
 
@@ -294,7 +294,8 @@ def _verdict(cmp: dict | None, key: str = "wilcoxon_p_holm") -> str:
     p = cmp.get(key)
     if p is None or not p < VERDICT_ALPHA:
         return "≈"
-    return "better" if cmp["mean_difference"] < 0 else "worse"
+    # the direction the signed-rank test speaks about: its Hodges-Lehmann estimate (the mean may differ)
+    return "better" if cmp.get("hodges_lehmann", cmp["mean_difference"]) < 0 else "worse"
 
 
 def comparison_table(board: dict) -> str:
@@ -338,10 +339,35 @@ def comparison_table(board: dict) -> str:
                 cells.append(f"{100 * me['mean_difference']:+.3f} ({_ci(me['mean_difference_ci95'])}) "
                              f"{_verdict(me, 'wilcoxon_p')}, p {_pval(me['wilcoxon_p'])}")
             lines.append("| " + " | ".join(cells) + " |")
+    m = max(len(board["scenarios"][n]["rows"]) - 1 for n in names)
+    n_runs = min(runs.values())
     lines += ["", f"Mean error after the warm-up (cm) with its 95 % interval over runs. Verdict against the reference "
               f"(paired runs): better / worse when the two-sided Wilcoxon signed-rank test, Holm-adjusted over the "
-              f"scenario's planners, gives p < {VERDICT_ALPHA:g} (a pair_with comparison: unadjusted), ≈ otherwise."]
+              f"scenario's planners, gives p < {VERDICT_ALPHA:g} (a pair_with comparison: unadjusted) and the "
+              f"Hodges–Lehmann estimate of the differences is negative / positive; ≈ otherwise. Power of the test at "
+              f"{n_runs} paired runs for a shift of {EFFECT_SD:g} standard deviations of the differences: "
+              f"{100 * signed_rank_power(n_runs, EFFECT_SD, VERDICT_ALPHA):.0f} % at p < {VERDICT_ALPHA:g} (the last "
+              f"Holm step and a pair_with comparison), {100 * signed_rank_power(n_runs, EFFECT_SD, VERDICT_ALPHA / m):.0f}"
+              f" % at p < {VERDICT_ALPHA:g}/{m} (the first Holm step); normal approximation with the signed-rank "
+              f"test's efficiency 3/π."]
     return "\n".join(lines)
+
+
+#: the paired effect the study file sizes its runs for (standard deviations of the differences)
+EFFECT_SD = 0.4
+
+
+def signed_rank_power(n: int, effect_sd: float, alpha: float) -> float:
+    """The power of the two-sided signed-rank test for a shift of ``effect_sd`` standard deviations
+    of normal paired differences at ``n`` pairs and level ``alpha``: the t-test's normal
+    approximation with ``n · 3/π`` effective pairs (the test's asymptotic relative efficiency)."""
+    import math
+
+    from scipy.special import ndtr, ndtri
+
+    z = ndtri(1 - alpha / 2)
+    shift = effect_sd * math.sqrt(n * 3 / math.pi)
+    return float(ndtr(shift - z) + ndtr(-shift - z))
 
 
 def _pval(p) -> str:

@@ -617,10 +617,13 @@ def _shared_options(cls, so):
     if not shared:
         return None
     default = cls.Options()
+    theirs = _init_fields(so)
     keep = {}
-    for k, v in shared.items():  # one by one: a field the class fixes (or refuses) keeps its default
+    for k, v in shared.items():  # one by one: a field either class fixes (or refuses) keeps the default
         try:
             cls.Options(**{**_init_fields(default), **keep, k: v})
+            # the source class fixes k when it refuses the target's default (a belief planner's belief)
+            type(so)(**{**theirs, k: getattr(default, k)})
         except (InputError, TypeError, ValueError):
             continue
         keep[k] = v

@@ -118,9 +118,11 @@ def write_comparison_figures(board: dict, out_dir) -> list[Path]:
     out = Path(out_dir)
     fig_bars(board, out / "fig_bars.png")
     paths = written(out / "fig_bars.png")
+    from mnbv_opt.sim.comparison import folder_name
+
     for name in board["scenarios"]:
-        fig_error_time(board, name, out / f"fig_error_time_{name}.png")
-        paths += written(out / f"fig_error_time_{name}.png")
+        fig_error_time(board, name, out / f"fig_error_time_{folder_name(name)}.png")
+        paths += written(out / f"fig_error_time_{folder_name(name)}.png")
     return paths
 
 

@@ -20,6 +20,7 @@ angular_speed_factor = 2.0
 
 [[scenarios]]
 name = "olympic_rings"
+set = { "scenario.warmup_s" = 0.2 }
 
 [[planners]]
 label = "paper (flow)"
@@ -123,9 +124,9 @@ def test_resume_reads_finished_cells(study_file, tmp_path):
     (("name = \"olympic_rings\"", "name = \"nowhere\""), "nowhere"),
     (("runs = 3", "runs = 1"), "at least 2 runs"),
     (("pair_with = \"static\"", "pair_with = \"random\""), "pair_with"),
-    (("name = \"olympic_rings\"", "name = \"olympic_rings\"\nset = { \"camera.angular_speed\" = 10.0 }"),
-     "angular_speed_factor"),
-    (("name = \"olympic_rings\"", "name = \"olympic_rings\"\nset = { \"filter.q\" = -1.0 }"), "q"),
+    (("set = { \"scenario.warmup_s\" = 0.2 }", "set = { \"camera.angular_speed\" = 10.0 }"), "angular_speed_factor"),
+    (("set = { \"scenario.warmup_s\" = 0.2 }", "set = { \"filter.q\" = -1.0 }"), "q"),
+    (("set = { \"scenario.warmup_s\" = 0.2 }", ""), "warm-up"),
 ])
 def test_bad_study_files_are_one_line_errors(tmp_path, change, match):
     p = tmp_path / "bad.toml"
@@ -164,3 +165,31 @@ def test_the_bundled_study_follows_its_stated_rules():
     ref = spec.planner(spec.reference)
     assert ref.kind == "mnbv" and ref.table.get("objective") == "supremum" and "realization" not in ref.table
     assert spec.angular_speed_factor == 2.0
+
+
+def test_a_scenario_with_one_run_is_refused_without_study_runs(tmp_path):
+    p = tmp_path / "one.toml"
+    p.write_text(STUDY.replace("runs = 3\n", "").replace('"scenario.warmup_s" = 0.2', '"scenario.warmup_s" = 0.2, '
+                                                                                        '"scenario.runs" = 1'))
+    with pytest.raises(InputError, match="at least 2 runs"):
+        load_study_file(p)
+
+
+def test_the_shared_options_never_carry_a_fixed_belief_back():
+    from mnbv_opt.sim.scenarios import load_scenario, with_planner
+
+    ind = with_planner(load_scenario("olympic_rings"), "independent")
+    back = with_planner(ind, "mnbv")
+    assert back.planner_options.belief == "stereo" and back.planner_options.frame_stop == "floor"
+
+
+def test_signed_rank_power_matches_a_simulation():
+    """The power formula of the leaderboard's note against a Monte Carlo of the signed-rank test."""
+    from scipy.stats import wilcoxon
+
+    from mnbv_opt.sim.report import signed_rank_power
+
+    rng = np.random.default_rng(1)
+    n, effect = 30, 0.5
+    hits = [wilcoxon(rng.normal(effect, 1.0, n)).pvalue < 0.05 for _ in range(400)]
+    assert abs(np.mean(hits) - signed_rank_power(n, effect, 0.05)) < 0.07
