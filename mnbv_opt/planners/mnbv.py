@@ -37,7 +37,10 @@ current smallest slack (its barrier then pushes the targets back in); the NLP ke
 constraint from the infeasible start, and its goal is the objective's current relative position
 instead of the next best view (restore the margin first, chase the view later); a failed warm-started
 solve is repeated from a cold start; if that fails too, ``s/2`` (0 when a kept target's prediction
-is already outside the view: bring it back in). A failed step keeps the pose and says so in the plan's status.
+is already outside the view: bring it back in); when no solve finds a pose (no pose within the travel
+and rotation limits keeps the targets, or one slipped beside the camera where no NLP can start), the
+camera backs off along its optical axis by the full travel if that gives the targets more room
+(:meth:`MNBVPlanner._retreat`). A failed step keeps the pose and says so in the plan's status.
 
 Warm starts across frames (the flow's last Δt, the NLP's primal-dual point) live in the planner
 instance, which lasts one run.
@@ -52,6 +55,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from mnbv_opt.errors import InputError, SolverError
+from mnbv_opt.geometry import fov_slack_min
 from mnbv_opt.model.objectives import OBJECTIVES, objective_prior
 from mnbv_opt.model.relative import next_best_view
 from mnbv_opt.model.symbolic import BELIEFS, CRITERIA
@@ -283,14 +287,34 @@ class MNBVPlanner(Planner):
         # (ψ = 0 there) and let the NLP only restore the margin
         goal = view if s_min > m_want else p_start
         warm = self._warm
-        out = self._nlp_step(frame, X, x_o, goal, m_want, s_min, warm)
-        if out[2] == "realization_failed" and warm is not None:  # a stale warm start: once more, cold
-            out = self._nlp_step(frame, X, x_o, goal, m_want, s_min, None)
-        if out[2] == "realization_failed" and s_min <= m_want:
-            # the margin cannot be restored: keep what is left (or, with a kept target already
-            # outside the view, at least bring it back in: margin 0), from a cold start
-            out = self._nlp_step(frame, X, x_o, view, max(0.5 * s_min, 0.0), s_min, None)
+        failed = (frame.position, frame.rotation, "realization_failed", math.nan, 0, None)
+        try:
+            out = self._nlp_step(frame, X, x_o, goal, m_want, s_min, warm)
+            if out[2] == "realization_failed" and warm is not None:  # a stale warm start: once more, cold
+                out = self._nlp_step(frame, X, x_o, goal, m_want, s_min, None)
+            if out[2] == "realization_failed" and s_min <= m_want:
+                # the margin cannot be restored: keep what is left (or, with a kept target already
+                # outside the view, at least bring it back in: margin 0), from a cold start
+                out = self._nlp_step(frame, X, x_o, view, max(0.5 * s_min, 0.0), s_min, None)
+        except (InputError, SolverError, RuntimeError):  # e.g. a kept target slipped beside the camera
+            self._warm = None
+            out = failed
+        if out[2] == "realization_failed":
+            out = self._retreat(frame, X, out)
         return out
+
+    def _retreat(self, frame: Frame, X, failed: tuple) -> tuple:
+        """The NLP's last resort when no solve found a pose (a formation spreading, or a target
+        slipping beside the camera, faster than the travel and rotation limits let it follow): back
+        off along the optical axis by the full travel, the rotation kept, if that leaves the kept
+        targets more room (a larger smallest signed slack (14)) than holding the pose; else ``failed``."""
+        r, R = frame.position, frame.rotation
+        back = r - frame.max_travel * R[:, 2]
+        now = float(fov_slack_min(frame.camera, (X - r) @ R).min())
+        after = float(fov_slack_min(frame.camera, (X - back) @ R).min())
+        if not after > now:
+            return failed
+        return back, R.copy(), "converged", min(frame.margin, after), 0, "travel_limit"
 
     def _nlp_step(self, frame: Frame, X, x_o, view, m: float, s_min: float, warm) -> tuple:
         """One NLP realization within the travel and rotation limits (constraints of the NLP; the clip

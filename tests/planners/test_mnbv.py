@@ -221,3 +221,36 @@ def test_nlp_rotation_past_the_limit_by_the_solvers_tolerance_is_clipped(monkeyp
     assert plan.status == plan.end == "nlp_clipped"
     assert rotation_angle(f.rotation, plan.rotation) <= TURN + 1e-12
     assert fov_slack_min(scn.camera, (f.predicted.x[:, :3] - plan.position) @ plan.rotation).min() >= -1e-9
+
+
+def test_the_nlp_backs_off_when_no_solve_finds_a_pose():
+    """A kept target slipped beside the camera (in front of it, but nearer than the stereo pair's
+    overlap, z < b f / w): no NLP can start there, so the planner backs off along the optical axis by
+    the full travel, the rotation kept — the targets get more room than holding would give."""
+    import dataclasses
+
+    import numpy as np
+
+    from mnbv_opt.geometry import fov_slack_min
+    from mnbv_opt.model.observe import predicted_guard
+    from mnbv_opt.planners import MNBVPlanner
+
+    from conftest import planner_frames
+
+    scn, frames = planner_frames(1)
+    f = frames[0]
+    r, R = f.position, f.rotation
+    pred = f.predicted.copy()
+    pred.x.flags.writeable = True
+    pred.x[0, :3] = r + 0.05 * R[:, 2] + 0.01 * R[:, 0]  # 5 cm ahead: z < z_min (7 cm)
+    slack, _ = predicted_guard(scn.camera, r, R, pred.x[:, :3], pred.P[:, :3, :3])
+    keep = np.ones(f.n, bool)
+    g = dataclasses.replace(f, predicted=pred, slack=slack, keep=keep, all_in_view=True)
+    opts = MNBVPlanner.Options(realization="nlp")
+    plan = MNBVPlanner(scn.camera, opts).plan(g)
+    np.testing.assert_allclose(plan.position, r - scn.max_travel * R[:, 2], atol=1e-15)
+    np.testing.assert_array_equal(plan.rotation, R)
+    assert plan.status == "converged" and plan.end == "travel_limit"
+    before = fov_slack_min(scn.camera, (pred.x[:, :3] - r) @ R).min()
+    after = fov_slack_min(scn.camera, (pred.x[:, :3] - plan.position) @ R).min()
+    assert after > before and plan.margin == min(g.margin, after)
