@@ -166,7 +166,18 @@ def look_at_rotation(position, target, up=(0.0, 0.0, 1.0), strict: bool = False)
     return np.column_stack([x, y, z])
 
 
+# ----------------------------------------------------------------------------------- spheres
+def fibonacci_sphere(n: int) -> np.ndarray:
+    """``n`` unit vectors (n, 3) spread evenly over the sphere: the Fibonacci lattice, point i at
+    ``z = 1 - 2 (i + 1/2) / n`` and azimuth ``π (1 + √5) i`` (the golden angle times i)."""
+    i = np.arange(n) + 0.5
+    phi = np.arccos(1 - 2 * i / n)
+    th = np.pi * (1 + 5**0.5) * i
+    return np.column_stack([np.cos(th) * np.sin(phi), np.sin(th) * np.sin(phi), np.cos(phi)])
+
+
 __all__ = [
     "fov_bounds", "fov_affine", "fov_signed", "fov_phi", "fov_slacks", "fov_slack_min",
     "skew", "vee", "exp_so3", "log_so3", "rotation_angle", "look_at_rotation", "UP_PARALLEL_DEG",
+    "fibonacci_sphere",
 ]

@@ -74,9 +74,17 @@ def safety_margin(scn: Scenario, pos_cov: np.ndarray) -> float:
     return scn.safety_margin(float(np.linalg.eigvalsh(pos_cov)[:, -1].max()))
 
 
+def start_view(scn: Scenario, r: np.ndarray, X0: np.ndarray, c: np.ndarray | None = None):
+    """The start rule's view from the camera position ``r``: the rotation looking at ``c``, the
+    centroid of the targets X0 (n, 3) (:func:`~mnbv_opt.geometry.look_at_rotation`), and the smallest
+    signed slack of (14) of the targets there (m); returns ``(R, slack)``."""
+    R = look_at_rotation(r, X0.mean(axis=0) if c is None else c)
+    return R, float(fov_slack_min(scn.camera, (X0 - r) @ R).min())
+
+
 def sample_start(scn: Scenario, rng: np.random.Generator, X0: np.ndarray):
     """A start pose on the scenario's sphere, looking at the centroid of X0, seeing every target with
-    ``start_min_slack`` to spare; returns ``(r, R, tries)``."""
+    ``start_min_slack`` to spare (:func:`start_view`); returns ``(r, R, tries)``."""
     c = X0.mean(axis=0)
     for tries in range(1, scn.start_max_tries + 1):
         u = rng.normal(size=3)
@@ -86,8 +94,8 @@ def sample_start(scn: Scenario, rng: np.random.Generator, X0: np.ndarray):
         r = scn.start_center + scn.start_radius * u / nu
         if np.linalg.norm(c - r) == 0:
             continue
-        R = look_at_rotation(r, c)
-        if float(fov_slack_min(scn.camera, (X0 - r) @ R).min()) >= scn.start_min_slack:
+        R, slack = start_view(scn, r, X0, c)
+        if slack >= scn.start_min_slack:
             return r, R, tries
     raise InputError(
         f"{scn.source}: no start on the sphere of radius {scn.start_radius} m sees every target with "

@@ -3,7 +3,7 @@ import pytest
 from scipy.optimize import minimize
 
 from mnbv_opt import InputError, h_gradient_analytic, next_best_view, potential, potential_gradient
-from mnbv_opt.geometry import exp_so3
+from mnbv_opt.geometry import exp_so3, fibonacci_sphere
 from mnbv_opt.model.relative import planner, planner_pair, sigma_and_derivatives
 
 from conftest import random_rotation, random_spd
@@ -50,13 +50,6 @@ def test_other_criteria_gradients(cam, rng, criterion):
         np.testing.assert_allclose(g, _fd_gradient(cam, A, p, R, criterion), rtol=1e-5, atol=1e-6 * np.linalg.norm(g))
 
 
-def _fibonacci_sphere(n):
-    i = np.arange(n) + 0.5
-    phi = np.arccos(1 - 2 * i / n)
-    th = np.pi * (1 + 5**0.5) * i
-    return np.column_stack([np.cos(th) * np.sin(phi), np.sin(th) * np.sin(phi), np.cos(phi)])
-
-
 @pytest.mark.parametrize("criterion", ["trace", "det", "max_eig"])
 def test_next_best_view_near_best_in_travel_ball(cam, criterion):
     """On random instances, the decrease of the criterion along the flow of path length L is at
@@ -66,7 +59,7 @@ def test_next_best_view_near_best_in_travel_ball(cam, criterion):
     from mnbv_opt.model.symbolic import camera_graphs
 
     hfun = camera_graphs(cam).h[criterion]
-    dirs = _fibonacci_sphere(4000)
+    dirs = fibonacci_sphere(4000)
     for _ in range(6):
         A, p, R = _random_instance(rng)
         L = rng.uniform(0.02, 0.1)
