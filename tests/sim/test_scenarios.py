@@ -8,6 +8,7 @@ import pytest
 
 from mnbv_opt.errors import InputError
 from mnbv_opt.sim.loop import sample_start, simulate_run
+from mnbv_opt.sim.scenario_facts import START_ALLOWANCE
 from mnbv_opt.sim.scenarios import bundled_scenario, load_scenario, problems_dir, resolve_scenario
 
 MINIMAL = """
@@ -84,7 +85,7 @@ def test_every_start_sees_every_target(name):
         assert tries == 1  # the radius is chosen so that no start is rejected
         assert np.linalg.norm(r - s.start_center) == pytest.approx(s.start_radius)
         slack = s.camera.fov_slacks((X0 - r) @ R).min()
-        assert slack >= 0.2
+        assert slack >= START_ALLOWANCE  # the start-radius rule's allowance, 0.2 m (docs/scenarios.md)
         # oriented toward the centroid
         c = X0.mean(axis=0)
         assert np.allclose(R[:, 2], (c - r) / np.linalg.norm(c - r))
