@@ -34,6 +34,11 @@ so the prose's tables cannot drift from the study's files). The kinds:
 ``leaderboard-tables DIR``
     the same comparison's full per-scenario tables (``leaderboard.md`` with its headings two levels
     down, for a section of a document).
+``scenario-layout | scenario-run | scenario-starts | scenario-noise NAME ...``
+    a table with a row per scenario (a bundled name or a file) of facts computed from the loaded
+    file, not from a study's files (:mod:`mnbv_opt.sim.scenario_facts`).
+``swarm-facts NAME``, ``crossing-facts NAME``
+    the same for a swarm's paths, for two groups crossing each other.
 """
 
 from __future__ import annotations
@@ -383,6 +388,10 @@ def render(args: str, root: Path) -> str:
         from mnbv_opt.sim.leaderboard import to_markdown
 
         return to_markdown(_load(root / rest[0] / "leaderboard.json"), level=3).rstrip("\n")
+    from mnbv_opt.sim import scenario_facts
+
+    if kind in scenario_facts.KINDS:
+        return scenario_facts.render(kind, rest, root)
     raise InputError(f"unknown report block {args!r} (kinds: study DIR, claims DIR [SWEEP ...], speed DIR, file PATH, code PATH, tuning DIR ..., leaderboard DIR, leaderboard-tables DIR)")
 
 

@@ -160,3 +160,18 @@ def test_the_kinds_render_and_refuse_bad_arguments():
         sf.render("crossing-facts", ["swarm"])
     with pytest.raises(InputError, match="no such scenario"):
         sf.render("scenario-run", ["no_such_scenario"])
+
+
+def test_report_blocks_of_these_kinds(tmp_path):
+    from pathlib import Path
+
+    from mnbv_opt.sim import report
+
+    root = Path(__file__).resolve().parents[2]
+    assert report.render("scenario-run olympic_rings crossing", root) == sf.render("scenario-run", ["olympic_rings",
+                                                                                                   "crossing"])
+    # a scenario file relative to the root
+    assert "`olympic_rings`" in report.render("scenario-noise problems/olympic_rings.toml", root)
+    text = "<!-- report: scenario-run olympic_rings -->\nstale\n<!-- /report -->\n"
+    new, changed = report.update_text(text, root)
+    assert changed == ["scenario-run olympic_rings"] and "| `olympic_rings` | 9.425 | 283 |" in new
