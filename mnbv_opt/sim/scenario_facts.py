@@ -290,8 +290,8 @@ def meeting_times(scn) -> np.ndarray:
 def crossing_facts(scn) -> dict:
     """Two groups crossing each other (the file's first two group labels): each group's width in x,
     height in z and plane (mean y) at t = 0 (m); the gap between the groups in x at t = 0 (m); the
-    meetings (:func:`meeting_times`); the set's width in x, largest and smallest over the run's frames
-    and the meetings (m); the largest distance of all targets' centroid from the start centre (m); the
+    meetings (:func:`meeting_times`); the set's width in x at t = 0 and its largest and smallest over the
+    run's frames and the meetings (m); the largest distance of all targets' centroid from the start centre (m); the
     periods of the slowest axis per run; the largest speed, acceleration and jerk; the closest pair
     in 3-D over the frames and the meetings (m)."""
     a, b, names = _groups(scn)
@@ -309,6 +309,7 @@ def crossing_facts(scn) -> dict:
         "shape": shape,
         "start_gap": float(max(X0[a, 0].min() - X0[b, 0].max(), X0[b, 0].min() - X0[a, 0].max())),
         "meetings": meet,
+        "width_start": float(width[0]),
         "width_max": float(width.max()),
         "width_min": float(width.min()),
         "centroid_drift": float(np.linalg.norm(X.mean(axis=1) - scn.start_center, axis=1).max()),
@@ -438,7 +439,8 @@ def crossing_table(scn) -> str:
         ["the groups meet (centroids at equal x) at (s)", ", ".join(f"{t:.2f}" for t in f["meetings"]) or "never"],
         ["meetings per run", len(f["meetings"])],
         ["periods per run", _span(f["periods_per_run"])],
-        ["the set's width in x, largest / smallest over the run (m)", f"{f['width_max']:.2f} / {f['width_min']:.2f}"],
+        ["the set's width in x at t = 0 / largest / smallest over the run (m)",
+         f"{f['width_start']:.2f} / {f['width_max']:.2f} / {f['width_min']:.2f}"],
         ["all targets' centroid, largest distance from the start centre (m)", f"{f['centroid_drift']:.1e}"],
         ["peak speed / acceleration / jerk (m/s, m/s², m/s³)",
          f"{f['speed']:.2f} / {f['acceleration']:.2f} / {f['jerk']:.2f}"],

@@ -118,14 +118,15 @@ def test_crossing_facts_match_the_files_parameters():
     assert len(want) == 4
     xs = np.array([p.center[0] for p in s.targets])
     assert f["width_max"] == pytest.approx(np.ptp(xs) + 2 * A, abs=1e-9)  # t = 0, the groups at their farthest
+    assert f["width_start"] == f["width_max"]
     assert f["width_min"] == pytest.approx(np.ptp(xs), abs=1e-9)  # where they meet
     assert f["start_gap"] == pytest.approx(2 * A - np.ptp(xs), abs=1e-12)
     assert f["shape"]["A"] == pytest.approx({"width": 0.3, "height": 0.25, "plane": 0.1})
     assert f["shape"]["B"] == pytest.approx({"width": 0.3, "height": 0.25, "plane": -0.1})
     np.testing.assert_allclose(f["periods_per_run"], s.duration / T)
     assert f["centroid_drift"] < 1e-12
-    assert (f["speed"], f["acceleration"], f["jerk"]) == pytest.approx((A * 2 * math.pi * fr, A * (2 * math.pi * fr) ** 2,
-                                                                        A * (2 * math.pi * fr) ** 3))
+    w = 2 * math.pi * fr
+    assert (f["speed"], f["acceleration"], f["jerk"]) == pytest.approx((A * w, A * w**2, A * w**3))
     X = s.truth()
     frames_min = min(np.linalg.norm(X[:, i] - X[:, j], axis=1).min() for i in range(6) for j in range(i + 1, 6))
     assert 0.2 <= f["closest"] <= frames_min
