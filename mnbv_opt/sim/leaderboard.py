@@ -5,7 +5,8 @@ Per run i of a planner (frames after the warm-up, the scenario's ``warmup_s``):
 
 - ``e_i``: the error ``‖x̂ - x‖`` averaged over targets and frames (the study's mean error);
 - ``w_i``: the largest target error of each frame, averaged over frames (the worst target);
-- ``t_i``: the trace ``tr(H U Hᵀ)`` averaged over targets and frames.
+- ``t_i``: the trace ``tr(H U Hᵀ)`` averaged over targets and frames;
+- the camera's distance to the true targets, averaged over targets and frames (the range).
 
 A row gives their means over runs with 95 % Student-t intervals (:func:`~mnbv_opt.sim.results.mean_ci95`),
 the field-of-view violations (target-frames out of the true view, and the runs that had any), the
@@ -62,6 +63,8 @@ def run_metrics(d: dict, warmup_frames: int) -> dict:
         "seconds": np.asarray(d["run_seconds"], float),
         "plan_seconds": np.asarray(d["stage_seconds"], float)[:, 2:].sum(axis=1),  # plan + realize stages
         "frames": F,
+        "range": np.linalg.norm(np.asarray(d["truth"], float)[None, w:F] - np.asarray(d["camera_position"], float)[:, w:, None, :],
+                                axis=3).mean(axis=(1, 2)),  # (R,) the camera's distance to the targets after the warm-up
         "error_curve": err.mean(axis=2),  # (R, F)
         "worst_curve": err.max(axis=2),  # (R, F)
         "time": np.asarray(d["time"], float),
@@ -115,6 +118,7 @@ def _row(label: str, kind: str, objective, m: dict, ref: dict | None) -> dict:
         "worst_error_m": float(m["worst_error"].mean()),
         "worst_error_ci95_m": mean_ci95(m["worst_error"]),
         "mean_trace_m2": float(m["trace"].mean()),
+        "mean_range_m": float(m["range"].mean()),
         "fov_violations": int(m["violations"].sum()),
         "runs_with_violations": int((m["violations"] > 0).sum()),
         "mean_turn_per_frame_deg": float(m["turn_deg"].mean()),
@@ -252,7 +256,7 @@ def to_markdown(board: dict, level: int = 1) -> str:
         lines += [board["description"], ""]
     lines += [f"Study file {board['source']}; reference: **{board['reference']}**; "
               f"{_runs_text(board)}.", ""]
-    head = ["rank", "planner", "mean error (cm)", "95 % CI", "worst target (cm)", "95 % CI", "trace (cm²)",
+    head = ["rank", "planner", "mean error (cm)", "95 % CI", "worst target (cm)", "95 % CI", "trace (cm²)", "range (m)",
             "FOV viol. (runs)", "turn/frame mean / max (°)", "path/frame (mm)", "plan / frame ms",
             "Δ mean vs ref. (cm), 95 % CI", "better in", "Wilcoxon p (Holm)", "Δ worst vs ref. (cm)",
             "Wilcoxon p (Holm)"]
@@ -278,6 +282,7 @@ def to_markdown(board: dict, level: int = 1) -> str:
                              f"{_p(we['wilcoxon_p'])} ({_p(we.get('wilcoxon_p_holm'))})"]
             cells = [str(r["rank"]), name_cell, _cm(r["mean_error_m"]), _ci(r["mean_error_ci95_m"]),
                      _cm(r["worst_error_m"]), _ci(r["worst_error_ci95_m"]), f"{1e4 * r['mean_trace_m2']:.3f}",
+                     f"{r['mean_range_m']:.2f}",
                      f"{r['fov_violations']} ({r['runs_with_violations']})",
                      f"{r['mean_turn_per_frame_deg']:.2f} / {r['max_turn_per_frame_deg']:.2f}",
                      f"{1000 * r['mean_path_per_frame_m']:.1f}",
@@ -298,7 +303,8 @@ def to_markdown(board: dict, level: int = 1) -> str:
                              f"{_p(we['wilcoxon_p'])} |")
         lines.append("")
     lines += ["Errors over the frames after the warm-up: mean over targets, and the worst target per frame; averaged "
-              "over runs with 95 % Student-t intervals over the per-run values. FOV viol.: target-frames outside the "
+              "over runs with 95 % Student-t intervals over the per-run values. Trace and range (the camera's distance "
+              "to the targets) over the same frames. FOV viol.: target-frames outside the "
               "true field of view (runs with any). Δ vs ref.: the paired per-run difference from the reference planner "
               "(same truths and starts), negative = better; better in: the runs in which the planner's "
               "mean error is lower; Wilcoxon: two-sided signed-rank test of the differences, Holm-adjusted over the "
@@ -321,7 +327,7 @@ def _runs_text(board: dict) -> str:
 
 CSV_HEAD = ("scenario", "rank", "planner", "kind", "objective", "reference", "runs", "mean_error_m",
             "mean_error_ci95_low_m", "mean_error_ci95_high_m", "worst_error_m", "worst_error_ci95_low_m",
-            "worst_error_ci95_high_m", "mean_trace_m2", "fov_violations", "runs_with_violations",
+            "worst_error_ci95_high_m", "mean_trace_m2", "mean_range_m", "fov_violations", "runs_with_violations",
             "mean_turn_per_frame_deg", "max_turn_per_frame_deg", "mean_path_per_frame_m", "max_path_per_frame_m",
             "plan_ms_per_frame", "frame_ms_per_frame", *[f"{k}_{c}" for k in ("mean_error", "worst_error") for c in
                                                          ("difference_m", "difference_ci95_low_m", "difference_ci95_high_m",
@@ -355,7 +361,7 @@ def to_csv(board: dict) -> str:
             ci, wci = r["mean_error_ci95_m"] or (None, None), r["worst_error_ci95_m"] or (None, None)
             w.writerow([name, r["rank"], r["planner"], r["kind"], c(r["objective"]), r["reference"], r["runs"],
                         c(r["mean_error_m"]), c(ci[0]), c(ci[1]), c(r["worst_error_m"]), c(wci[0]), c(wci[1]),
-                        c(r["mean_trace_m2"]), r["fov_violations"], r["runs_with_violations"],
+                        c(r["mean_trace_m2"]), c(r["mean_range_m"]), r["fov_violations"], r["runs_with_violations"],
                         c(r["mean_turn_per_frame_deg"]), c(r["max_turn_per_frame_deg"]), c(r["mean_path_per_frame_m"]),
                         c(r["max_path_per_frame_m"]), c(r["plan_ms_per_frame"]), c(r["frame_ms_per_frame"]),
                         *cmp(v.get("mean_error")), *cmp(v.get("worst_error")), c(pv.get("planner")),

@@ -17,8 +17,11 @@ import numpy as np
 from mnbv_opt.viz.style import new_figure, plain_log_axis, save_figure, written
 
 #: the paper's planner in the study's colours: its realizations as elsewhere (flow orange, NLP purple)
-KIND_COLORS = {"static": "0.45", "orbit": "tab:green", "approach": "tab:brown", "random": "tab:pink",
+KIND_COLORS = {"static": "0.45", "orbit": "tab:green", "approach": "darkgoldenrod", "random": "tab:pink",
                "independent": "tab:cyan", "isotropic": "tab:olive"}
+#: the paper's planner: its realization's colour (:mod:`mnbv_opt.viz.style`), darker for the centroid objective
+MNBV_COLORS = {("flow", "supremum"): "tab:orange", ("flow", "centroid"): "#b35400",
+               ("nlp", "supremum"): "tab:purple", ("nlp", "centroid"): "#4b1f73"}
 PALETTE = ("tab:orange", "tab:purple", "tab:red", "tab:blue", "tab:gray", "gold", "navy", "teal", "maroon")
 
 
@@ -27,7 +30,9 @@ def planner_colors(board: dict) -> dict:
     palette's order, a baseline by its kind (a second one of a kind gets the next palette colour)."""
     out, used, k = {}, set(), 0
     for p in board["planners"]:
-        col = KIND_COLORS.get(p["kind"])
+        t = p.get("table") or {}
+        col = KIND_COLORS.get(p["kind"]) if p["kind"] != "mnbv" else \
+            MNBV_COLORS.get((t.get("realization", "flow"), t.get("objective", "supremum")))
         if col is None or col in used:
             col = PALETTE[k % len(PALETTE)]
             k += 1
@@ -43,7 +48,8 @@ def _styles(board: dict) -> dict:
 
 def fig_error_time(board: dict, scenario: str, path=None):
     """(a) run-averaged mean target error and (b) worst-target error over time of every planner in
-    one scenario, (a) with the 95 % t-band over runs; the warm-up shaded."""
+    one scenario, (a) with the 95 % t-band over runs; the warm-up shaded; logarithmic errors (a
+    baseline that loses targets is orders of magnitude off)."""
     cur = board["curves"][scenario]
     t = np.asarray(cur["time_s"])
     s = board["scenarios"][scenario]
@@ -55,14 +61,18 @@ def fig_error_time(board: dict, scenario: str, path=None):
         c = cur["planners"][lab]
         col, ls = colors[lab], styles[lab]
         ax1.plot(t, 100 * np.asarray(c["mean_m"]), color=col, ls=ls, lw=1.4, label=lab)
-        ax1.fill_between(t, 100 * np.asarray(c["low_m"]), 100 * np.asarray(c["high_m"]), color=col, alpha=0.15, lw=0)
+        mean = 100 * np.asarray(c["mean_m"])
+        # (a log axis: a band reaching below a tenth of the mean, a few runs' spread, is drawn to there)
+        ax1.fill_between(t, np.maximum(100 * np.asarray(c["low_m"]), 0.1 * mean), 100 * np.asarray(c["high_m"]),
+                         color=col, alpha=0.15, lw=0)
         ax2.plot(t, 100 * np.asarray(c["worst_m"]), color=col, ls=ls, lw=1.4, label=lab)
     for ax, what in ((ax1, "mean target error (cm)"), (ax2, "worst-target error (cm)")):
         ax.axvspan(0, s["warmup_s"], color="0.9", zorder=0, label="warm-up")
         ax.set_xlabel("time (s)")
         ax.set_ylabel(what)
-        ax.set_ylim(bottom=0)
-        ax.grid(alpha=0.3)
+        ax.set_yscale("log")
+        plain_log_axis(ax)
+        ax.grid(alpha=0.3, which="both")
         ax.set_xlim(t[0], t[-1])
     ax1.set_title("(a) mean over targets, 95 % band over runs", fontsize=10)
     ax2.set_title("(b) worst target per frame, mean over runs", fontsize=10)
@@ -77,9 +87,13 @@ def fig_bars(board: dict, path=None):
     carries their count."""
     colors = planner_colors(board)
     names = list(board["scenarios"])
-    fig = new_figure((4.6 * len(names) + 0.6, 4.8))
-    axes = np.atleast_1d(fig.subplots(1, len(names), squeeze=False)[0])
-    for ax, name in zip(axes, names, strict=True):
+    cols = min(len(names), 2)
+    nrows = -(-len(names) // cols)
+    fig = new_figure((5.4 * cols + 0.6, 4.2 * nrows + 0.5))
+    axes = fig.subplots(nrows, cols, squeeze=False).ravel()
+    for ax in axes[len(names):]:
+        ax.set_visible(False)
+    for ax, name in zip(axes, names, strict=False):
         rows = board["scenarios"][name]["rows"]
         y = np.arange(len(rows))
         for i, r in enumerate(rows):
@@ -90,8 +104,9 @@ def fig_bars(board: dict, path=None):
                 ax.barh(i + off, 100 * v, height=0.36, color=col, alpha=0.85 if hatch is None else 0.35,
                         hatch=hatch, edgecolor=col, xerr=err, capsize=2, error_kw={"lw": 0.8})
             if r["fov_violations"]:
-                ax.text(100 * r["worst_error_m"], i + 0.19, f"  {r['fov_violations']} FOV viol.", va="center",
-                        fontsize=7, color="tab:red")
+                right = max(r["worst_error_m"], (r["worst_error_ci95_m"] or [0, 0])[1])
+                ax.text(100 * right, i + 0.19, f"  {r['fov_violations']} FOV viol.", va="center", fontsize=7,
+                        color="tab:red")
             if r["reference"]:
                 ax.axvline(100 * r["mean_error_m"], color="k", ls=":", lw=0.9)
         ax.set_yticks(y, [r["planner"] + (" (ref.)" if r["reference"] else "") for r in rows], fontsize=8)
