@@ -125,7 +125,9 @@ def test_ctrl_c_ends_the_study_promptly_and_keeps_the_finished_runs(scn, tmp_pat
     numbers of an uninterrupted one."""
     args = ["simulate", "olympic_rings", "--objective", "supremum", "--realization", "nlp", "--runs", "16", "--frames",
             "40", "--workers", str(workers), "--out", str(tmp_path), "--quiet", "--no-plots"]
-    p = cli(*args, start_new_session=True)
+    # SIGINT at its default in the study, as a terminal starts it (a test run in the background of a
+    # non-interactive shell has SIGINT ignored, and an ignored SIGINT is inherited across exec)
+    p = cli(*args, start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     runs = tmp_path / "runs" / "supremum"
     wait_for(lambda: runs.is_dir() and len(list(runs.glob("*.npz"))) >= 1 or p.poll() is not None)
     assert p.poll() is None, p.communicate()
