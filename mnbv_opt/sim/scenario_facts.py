@@ -66,7 +66,7 @@ def mean_speeds(scn, frames: int | None = None) -> np.ndarray:
 
 def motion_bounds(scn) -> dict:
     """Per target the bounds on speed, acceleration and jerk (m/s, m/s², m/s³) of its path
-    (:attr:`~mnbv_opt.sim.scenarios.TargetPath.max_speed`, ``max_acceleration``, ``max_jerk``),
+    (:attr:`~mnbv_opt.sim.paths.TargetPath.max_speed`, ``max_acceleration``, ``max_jerk``),
     arrays (n,), and the path kinds present."""
     return {
         "speed": np.array([p.max_speed for p in scn.targets]),
