@@ -102,6 +102,14 @@ def as_spd(A, name: str = "covariance", rtol: float = 1e-6, floor: float | None 
 COVARIANCE_FLOOR_REL = 1e-9
 
 
+def as_count(v, name: str) -> int:
+    """``v`` as a whole number >= 1 (an int, not a bool or a float); an :class:`InputError` naming
+    ``name`` otherwise."""
+    if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+        raise InputError(f"{name} must be a whole number >= 1, got {v!r}")
+    return v
+
+
 def covariance_floor(scene_size: float) -> float:
     """The smallest eigenvalue a target's position covariance may have, m²:
     ``(COVARIANCE_FLOOR_REL · L)²`` = ``(1e-9 L)²`` for a scene of size L (m; problems take the

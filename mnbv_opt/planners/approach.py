@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mnbv_opt.errors import InputError
+from mnbv_opt.checks import as_count
 from mnbv_opt.planners.base import Frame, register
 from mnbv_opt.planners.looking import LookingPlanner
 
@@ -39,8 +39,7 @@ class ApproachOptions:
     steps: int = 10
 
     def __post_init__(self):
-        if isinstance(self.steps, bool) or not isinstance(self.steps, int) or self.steps < 1:
-            raise InputError(f"steps must be a whole number >= 1, got {self.steps!r}")
+        as_count(self.steps, "steps")
 
     @classmethod
     def from_table(cls, t) -> ApproachOptions:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mnbv_opt.errors import InputError
+from mnbv_opt.checks import as_count
 from mnbv_opt.planners.base import Frame, register
 from mnbv_opt.planners.looking import LookingPlanner
 
@@ -33,8 +33,7 @@ class RandomOptions:
     tries: int = 32
 
     def __post_init__(self):
-        if isinstance(self.tries, bool) or not isinstance(self.tries, int) or self.tries < 1:
-            raise InputError(f"tries must be a whole number >= 1, got {self.tries!r}")
+        as_count(self.tries, "tries")
 
     @classmethod
     def from_table(cls, t) -> RandomOptions:

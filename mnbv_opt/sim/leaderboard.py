@@ -241,7 +241,8 @@ def _ci(ci) -> str:
     return "–" if ci is None else f"{100 * ci[0]:.2f} – {100 * ci[1]:.2f}"
 
 
-def _p(p) -> str:
+def format_p(p) -> str:
+    """A p-value for a table: three decimals, or two significant digits below 0.001 ("–" for none)."""
     if p is None:
         return "–"
     return f"{p:.1e}" if p < 1e-3 else f"{p:.3f}"
@@ -277,9 +278,9 @@ def to_markdown(board: dict, level: int = 1) -> str:
                 me, we = v["mean_error"], v["worst_error"]
                 cmp_cells = [f"{100 * me['mean_difference']:+.2f} ({_ci(me['mean_difference_ci95'])})",
                              f"{100 * me['better_fraction']:.0f} %",
-                             f"{_p(me['wilcoxon_p'])} ({_p(me.get('wilcoxon_p_holm'))})",
+                             f"{format_p(me['wilcoxon_p'])} ({format_p(me.get('wilcoxon_p_holm'))})",
                              f"{100 * we['mean_difference']:+.2f}",
-                             f"{_p(we['wilcoxon_p'])} ({_p(we.get('wilcoxon_p_holm'))})"]
+                             f"{format_p(we['wilcoxon_p'])} ({format_p(we.get('wilcoxon_p_holm'))})"]
             cells = [str(r["rank"]), name_cell, _cm(r["mean_error_m"]), _ci(r["mean_error_ci95_m"]),
                      _cm(r["worst_error_m"]), _ci(r["worst_error_ci95_m"]), f"{1e4 * r['mean_trace_m2']:.3f}",
                      f"{r['mean_range_m']:.2f}",
@@ -298,9 +299,9 @@ def to_markdown(board: dict, level: int = 1) -> str:
                 me, we = v["mean_error"], v["worst_error"]
                 lines.append(f"| {r['planner']} | {v['planner']} | {100 * me['mean_difference']:+.3f} "
                              f"({_ci(me['mean_difference_ci95'])}) | {100 * me['better_fraction']:.0f} % | "
-                             f"{_p(me['wilcoxon_p'])} | {100 * we['mean_difference']:+.3f} "
+                             f"{format_p(me['wilcoxon_p'])} | {100 * we['mean_difference']:+.3f} "
                              f"({_ci(we['mean_difference_ci95'])}) | {100 * we['better_fraction']:.0f} % | "
-                             f"{_p(we['wilcoxon_p'])} |")
+                             f"{format_p(we['wilcoxon_p'])} |")
         lines.append("")
     lines += ["Errors over the frames after the warm-up: mean over targets, and the worst target per frame; averaged "
               "over runs with 95 % Student-t intervals over the per-run values. Trace and range (the camera's distance "
@@ -396,4 +397,4 @@ def load_leaderboard(out_dir) -> dict:
 
 
 __all__ = ["leaderboard", "run_metrics", "paired", "holm", "deterministic_part", "to_markdown", "to_csv",
-           "write_leaderboard", "load_leaderboard", "LEADERBOARD"]
+           "write_leaderboard", "load_leaderboard", "format_p", "LEADERBOARD"]

@@ -308,6 +308,8 @@ def comparison_table(board: dict) -> str:
     study file's order, the reference first; per scenario the mean error after the warm-up (cm)
     with its 95 % interval, the verdict against the reference (:data:`VERDICT_ALPHA`, Holm-adjusted)
     and the field-of-view violations when there are any; then the ``pair_with`` comparisons."""
+    from mnbv_opt.sim.leaderboard import format_p
+
     names = list(board["scenarios"])
     ref = board["reference"]
     labels = [p["label"] for p in board["planners"]]
@@ -342,7 +344,7 @@ def comparison_table(board: dict) -> str:
                     continue
                 me = v["mean_error"]
                 cells.append(f"{100 * me['mean_difference']:+.3f} ({_ci(me['mean_difference_ci95'])}) "
-                             f"{_verdict(me, 'wilcoxon_p')}, p {_pval(me['wilcoxon_p'])}")
+                             f"{_verdict(me, 'wilcoxon_p')}, p {format_p(me['wilcoxon_p'])}")
             lines.append("| " + " | ".join(cells) + " |")
     m = max(len(board["scenarios"][n]["rows"]) - 1 for n in names)
     n_runs = min(runs.values())
@@ -373,12 +375,6 @@ def signed_rank_power(n: int, effect_sd: float, alpha: float) -> float:
     z = ndtri(1 - alpha / 2)
     shift = effect_sd * math.sqrt(n * 3 / math.pi)
     return float(ndtr(shift - z) + ndtr(-shift - z))
-
-
-def _pval(p) -> str:
-    if p is None:
-        return "–"
-    return f"{p:.1e}" if p < 1e-3 else f"{p:.3f}"
 
 
 def render(args: str, root: Path) -> str:
