@@ -19,6 +19,9 @@ one the closed forms :func:`sigma_and_derivatives`, :func:`h_gradient_analytic` 
 :func:`sx_trace_h_grad` are written for), ``"independent"`` (its diagonal) or ``"isotropic"``
 (``σ_z(z)² I``); the other beliefs' gradients are CasADi's automatic differentiation. Only the relative
 stage uses a belief: the objective, the realization and the filter keep the true model.
+
+(Just over 500 lines and kept as one file: the compiled next best view and its NumPy closed form,
+two implementations of one formula that the tests hold against each other, are read side by side.)
 """
 
 from __future__ import annotations
