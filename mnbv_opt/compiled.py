@@ -201,48 +201,12 @@ def compiled(F: ca.Function) -> ca.Function:
         return F
     name = F.name()
     code, key = source_and_key(F)
-    flags = compile_flags()
     with _LOCK:
         if key in _MEMO:
             return _MEMO[key]
-        if key in _FAILED:
+        lib = _library(name, code, key)
+        if lib is None:
             return F
-        directory = cache_dir()
-        lib = directory / f"{name}_{key}.so"
-        if lib.exists() and unsafe_reason(lib, directory=False) is not None:
-            # a library this user did not write (or others may change): never load it
-            directory = _private_dir(lib, unsafe_reason(lib, directory=False))
-            lib = directory / lib.name
-        failed_marker = lib.with_suffix(".failed")
-        if failed_marker.exists():  # an earlier process could not compile this code: do not retry
-            _FAILED.add(key)
-            return F
-        if not lib.exists():
-            if len(code) > MAX_CODE_BYTES:  # gcc's time and memory grow fast with huge functions
-                _FAILED.add(key)
-                return F
-            _compile_notice(name, directory)
-            src = directory / f"{name}_{key}.{os.getpid()}.c"
-            src.write_bytes(code)
-            tmp_lib = lib.with_suffix(f".{os.getpid()}.tmp.so")
-            cmd = [_compiler(), *flags, "-fPIC", "-shared", "-o", str(tmp_lib), str(src), "-lm"]
-            try:
-                try:
-                    _run_compiler(cmd)
-                except subprocess.CalledProcessError:
-                    if flags == FALLBACK_CFLAGS:
-                        raise
-                    # e.g. a compiler that does not know -march=native: retry with the plain flags
-                    _run_compiler([_compiler(), *FALLBACK_CFLAGS, *cmd[1 + len(flags):]])
-                os.chmod(tmp_lib, 0o700)  # the user's alone, whatever the umask (loaded only if so)
-                os.replace(tmp_lib, lib)  # atomic: concurrent workers never load a half-written file
-            except (OSError, subprocess.SubprocessError):
-                _FAILED.add(key)
-                failed_marker.touch()
-                tmp_lib.unlink(missing_ok=True)
-                return F
-            finally:
-                src.unlink(missing_ok=True)
         try:
             G = ca.external(name, str(lib))
         except RuntimeError:
@@ -250,6 +214,99 @@ def compiled(F: ca.Function) -> ca.Function:
             return F
         _MEMO[key] = G
         return G
+
+
+def _library(name: str, code: bytes, key: str, flags: tuple | None = None) -> Path | None:
+    """The cached shared library ``<name>_<key>.so`` of C ``code``, compiled on first use with
+    ``flags`` (default :func:`compile_flags`); None when it cannot be had (too large, the compiler
+    failed now or in an earlier process). Call with ``_LOCK``."""
+    if key in _FAILED:
+        return None
+    flags = compile_flags() if flags is None else tuple(flags)
+    directory = cache_dir()
+    lib = directory / f"{name}_{key}.so"
+    if lib.exists() and unsafe_reason(lib, directory=False) is not None:
+        # a library this user did not write (or others may change): never load it
+        directory = _private_dir(lib, unsafe_reason(lib, directory=False))
+        lib = directory / lib.name
+    failed_marker = lib.with_suffix(".failed")
+    if failed_marker.exists():  # an earlier process could not compile this code: do not retry
+        _FAILED.add(key)
+        return None
+    if not lib.exists():
+        if len(code) > MAX_CODE_BYTES:  # gcc's time and memory grow fast with huge functions
+            _FAILED.add(key)
+            return None
+        _compile_notice(name, directory)
+        src = directory / f"{name}_{key}.{os.getpid()}.c"
+        src.write_bytes(code)
+        tmp_lib = lib.with_suffix(f".{os.getpid()}.tmp.so")
+        cmd = [_compiler(), *flags, "-fPIC", "-shared", "-o", str(tmp_lib), str(src), "-lm"]
+        try:
+            try:
+                _run_compiler(cmd)
+            except subprocess.CalledProcessError:
+                if flags == FALLBACK_CFLAGS:
+                    raise
+                # e.g. a compiler that does not know -march=native: retry with the plain flags
+                _run_compiler([_compiler(), *FALLBACK_CFLAGS, *cmd[1 + len(flags):]])
+            os.chmod(tmp_lib, 0o700)  # the user's alone, whatever the umask (loaded only if so)
+            os.replace(tmp_lib, lib)  # atomic: concurrent workers never load a half-written file
+        except (OSError, subprocess.SubprocessError):
+            _FAILED.add(key)
+            failed_marker.touch()
+            tmp_lib.unlink(missing_ok=True)
+            return None
+        finally:
+            src.unlink(missing_ok=True)
+    return lib
+
+
+#: the C flags of a solver's compiled oracle (:func:`compiled_nlpsol`): its Hessians are long
+#: straight-line code, which ``-O1`` compiles several times faster than ``-O3`` for a few per cent
+#: of run time
+NLP_CFLAGS = ("-O1", "-ffp-contract=off")
+
+
+#: the oracle Functions a solver may call (sqpmethod: nlp_fg, nlp_jac_fg, nlp_hess_l, ...; Ipopt:
+#: nlp_f, nlp_g, nlp_grad_f, nlp_jac_g, nlp_hess_l); a compiled solver finds them by these names
+ORACLE_NAMES = ("nlp_f", "nlp_g", "nlp_fg", "nlp_grad", "nlp_grad_f", "nlp_jac_g", "nlp_jac_fg", "nlp_hess_l")
+
+
+def _oracle_code(S: ca.Function, name: str) -> bytes:
+    """The C code of the oracle Functions solver S uses (what ``generate_dependencies`` writes, here
+    into a temporary directory rather than the working directory)."""
+    cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+    cg.add(S.oracle())  # "nlp" itself: (x, p) -> (f, g)
+    for f in ORACLE_NAMES:
+        if S.has_function(f):
+            cg.add(S.get_function(f))
+    with tempfile.TemporaryDirectory() as tmp:
+        cg.generate(tmp + os.sep)
+        return _inline_minmax((Path(tmp) / f"{name}.c").read_bytes())
+
+
+def compiled_nlpsol(name: str, plugin: str, nlp: dict, opts: dict) -> ca.Function:
+    """``casadi.nlpsol(name, plugin, nlp, opts)`` whose oracle (objective, constraints and their
+    derivatives, the Functions the solver calls) is natively compiled and cached like
+    :func:`compiled`: the solver's ``generate_dependencies`` C code, hashed, compiled once into the
+    cache and loaded by every later process. Without a compiler (or with ``MNBV_COMPILE=0``), or when
+    compilation fails, the solver on the virtual machine (same results to rounding, slower)."""
+    S = ca.nlpsol(name, plugin, nlp, opts)
+    if not compile_enabled():
+        return S
+    code = _oracle_code(S, name)
+    salt = (_compiler() or "").encode() + " ".join(NLP_CFLAGS).encode() + plugin.encode()
+    key = hashlib.sha256(code + salt).hexdigest()[:20]
+    with _LOCK:
+        lib = _library(f"{name}_oracle", code, key, NLP_CFLAGS)
+        if lib is None:
+            return S
+        try:
+            return ca.nlpsol(name, plugin, str(lib), opts)
+        except RuntimeError:
+            _FAILED.add(key)
+            return S
 
 
 #: CasADi's C99 bodies of casadi_fmin / casadi_fmax call libm's fmin / fmax, which gcc does not inline
@@ -313,3 +370,15 @@ class Buffered:
     def stats(self) -> dict:
         """The Function's statistics of the last buffered call (e.g. an nlpsol's return status)."""
         return self._buf.stats()
+
+
+class BufferedSolver(Buffered):
+    """An nlpsol Function called through ``Function.buffer()`` (about 0.3 ms less per call than the
+    dict call), its inputs and outputs also by name: ``ins[name]`` / ``outs[name]`` (the inputs
+    start at the solver's defaults, e.g. ±inf variable bounds); ``stats()`` those of the last call.
+    Not re-entrant (callers hold their cache's lock or one thread per process)."""
+
+    def __init__(self, S: ca.Function):
+        super().__init__(S)
+        self.ins = dict(zip(S.name_in(), self.args, strict=True))
+        self.outs = dict(zip(S.name_out(), self.res, strict=True))

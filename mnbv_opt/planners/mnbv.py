@@ -304,17 +304,12 @@ class MNBVPlanner(Planner):
         return out
 
     def _retreat(self, frame: Frame, X, failed: tuple) -> tuple:
-        """The NLP's last resort when no solve found a pose (a formation spreading, or a target
-        slipping beside the camera, faster than the travel and rotation limits let it follow): back
-        off along the optical axis by the full travel, the rotation kept, if that leaves the kept
-        targets more room (a larger smallest signed slack (14)) than holding the pose; else ``failed``."""
-        r, R = frame.position, frame.rotation
-        back = r - frame.max_travel * R[:, 2]
-        now = float(fov_slack_min(frame.camera, (X - r) @ R).min())
-        after = float(fov_slack_min(frame.camera, (X - back) @ R).min())
-        if not after > now:
+        """The NLP's last resort when no solve found a pose: :func:`retreat`, else ``failed``."""
+        back = retreat(frame, X)
+        if back is None:
             return failed
-        return back, R.copy(), "converged", min(frame.margin, after), 0, "travel_limit"
+        r, R, m = back
+        return r, R, "converged", m, 0, "travel_limit"
 
     def _nlp_step(self, frame: Frame, X, x_o, view, m: float, s_min: float, warm) -> tuple:
         """One NLP realization within the travel and rotation limits (constraints of the NLP; the clip
@@ -347,4 +342,19 @@ class MNBVPlanner(Planner):
         return r1, R1, status, m, res.iterations, end
 
 
-__all__ = ["MNBVPlanner", "MNBVOptions", "REALIZATIONS", "realization_name"]
+def retreat(frame: Frame, X: np.ndarray):
+    """The last resort of a planner whose solves all failed (a formation spreading, or a target
+    slipping beside the camera, faster than the travel and rotation limits let it follow): back off
+    along the optical axis by the full travel, the rotation kept, if that leaves the kept targets X
+    (k, 3) more room (a larger smallest signed slack (14)) than holding the pose. Returns
+    ``(position, rotation, margin kept)``, or None when backing off does not help."""
+    r, R = frame.position, frame.rotation
+    back = r - frame.max_travel * R[:, 2]
+    now = float(fov_slack_min(frame.camera, (X - r) @ R).min())
+    after = float(fov_slack_min(frame.camera, (X - back) @ R).min())
+    if not after > now:
+        return None
+    return back, R.copy(), min(frame.margin, after)
+
+
+__all__ = ["MNBVPlanner", "MNBVOptions", "REALIZATIONS", "realization_name", "retreat"]

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from mnbv_opt.compiled import Buffered
+from mnbv_opt.compiled import Buffered, BufferedSolver
 from mnbv_opt.model.camera import StereoCamera
 from mnbv_opt.model.symbolic import sx_fov_linear, sx_psi, sx_relative
 from mnbv_opt.realize.options import IPOPT_DEFAULTS
@@ -137,25 +137,13 @@ class RealizationNLP:
         psi, psi_hat, slack, ortho, det = B()
         return psi[0], psi_hat[0], slack, ortho[0], det[0]
 
-    def buffered(self, opts_key: tuple, warm: bool, turn: bool = False) -> _BufferedSolver:
+    def buffered(self, opts_key: tuple, warm: bool, turn: bool = False) -> BufferedSolver:
         """The solver of :meth:`solver` behind zero-copy buffers (cached per option set)."""
         key = (opts_key, warm, turn)
         B = self.buffers.get(key)
         if B is None:
-            B = self.buffers[key] = _BufferedSolver(self.solver(opts_key, warm, turn))
+            B = self.buffers[key] = BufferedSolver(self.solver(opts_key, warm, turn))
         return B
-
-
-class _BufferedSolver(Buffered):
-    """An nlpsol Function called through ``Function.buffer()`` (about 0.3 ms less per call than the
-    dict call here), its inputs and outputs also by name: ``ins[name]`` / ``outs[name]`` (the inputs
-    start at the solver's defaults, e.g. ±inf variable bounds); ``stats()`` those of the last call.
-    Not re-entrant (callers hold the NLP cache's lock or one thread per process)."""
-
-    def __init__(self, S: ca.Function):
-        super().__init__(S)
-        self.ins = dict(zip(S.name_in(), self.args, strict=True))
-        self.outs = dict(zip(S.name_out(), self.res, strict=True))
 
 
 _CACHE: dict = {}

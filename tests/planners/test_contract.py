@@ -75,14 +75,19 @@ def test_realization_contract(method, k):
 
 # ------------------------------------------------------------------------------------ planners
 SCN, FRAMES = planner_frames()
-VARIANTS = [(kind, {}) for kind in sorted(PLANNERS) if kind != "mnbv"]
+#: options that keep a planner's contract test quick (the horizon planner's default N = 10 takes a
+#: minute to build and solve on the virtual machine; N = 2 exercises the same code: the shift, the chain)
+QUICK = {"horizon": {"steps": 2}}
+VARIANTS = [(kind, QUICK.get(kind, {})) for kind in sorted(PLANNERS) if kind != "mnbv"]
+VARIANTS += [("horizon", {"steps": 2, "objective": o}) for o in ("mean", "centroid")]
+VARIANTS += [("direct", {"objective": o}) for o in ("mean", "centroid")]
 VARIANTS += [("mnbv", {"realization": r, "objective": o}) for r in ("flow", "nlp") for o in ("supremum", "centroid")]
 # the paper's planner's subclasses (another belief, ...): their other realization too
 VARIANTS += [(kind, {"realization": "nlp"}) for kind, cls in sorted(PLANNERS.items())
              if kind != "mnbv" and issubclass(cls, MNBVPlanner) and cls.Options().realization != "nlp"]
 
 
-@pytest.mark.parametrize("kind, changes", VARIANTS, ids=[f"{k}-{'-'.join(c.values())}" for k, c in VARIANTS])
+@pytest.mark.parametrize("kind, changes", VARIANTS, ids=[f"{k}-{'-'.join(map(str, c.values()))}" for k, c in VARIANTS])
 def test_planner_contract(kind, changes):
     """On frames as the loop builds them — every target in view, a lost target, a safety margin the
     current pose violates — and read-only: a proper rotation, every kept target in view with at
@@ -114,13 +119,13 @@ def _planner(kind, frame, options, seed=0):
 #: a rotation limit that binds: 0.1 degree per frame (the looks at the start and the paper's flow turn
 #: by more); the paper's NLP realizes these frames' views turning by 0.01-0.3 degrees, so 0.01 for it
 TURN = np.radians(0.1)
-TURN_VARIANTS = [(kind, {}, TURN) for kind in sorted(PLANNERS) if kind != "mnbv"]
+TURN_VARIANTS = [(kind, QUICK.get(kind, {}), TURN) for kind in sorted(PLANNERS) if kind != "mnbv"]
 TURN_VARIANTS += [("mnbv", {"realization": r, "objective": o}, TURN if r == "flow" else TURN / 10)
                   for r in ("flow", "nlp") for o in ("supremum", "centroid")]
 
 
 @pytest.mark.parametrize("kind, changes, turn", TURN_VARIANTS,
-                         ids=[f"{k}-{'-'.join(c.values())}" for k, c, _ in TURN_VARIANTS])
+                         ids=[f"{k}-{'-'.join(map(str, c.values()))}" for k, c, _ in TURN_VARIANTS])
 def test_planner_turns_at_most_the_rotation_limit(kind, changes, turn):
     """With a rotation limit the plan turns at most that far and is still a pose of the contract: a
     proper rotation, every kept target in view with the margin a planner may fall back to, within
@@ -145,8 +150,9 @@ def test_planner_turns_at_most_the_rotation_limit(kind, changes, turn):
 def test_a_planner_with_a_seed_is_reproducible(kind):
     """The loop's reset seed fixes a planner's answer (a planner without randomness ignores it)."""
     frame = FRAMES[0]
-    a = _planner(kind, frame, PLANNERS[kind].Options(), seed=3).plan(frame)
-    b = _planner(kind, frame, PLANNERS[kind].Options(), seed=3).plan(frame)
+    options = dataclasses.replace(PLANNERS[kind].Options(), **QUICK.get(kind, {}))
+    a = _planner(kind, frame, options, seed=3).plan(frame)
+    b = _planner(kind, frame, options, seed=3).plan(frame)
     np.testing.assert_array_equal(a.position, b.position)
     np.testing.assert_array_equal(a.rotation, b.rotation)
 
