@@ -40,6 +40,7 @@ done
 # the planner comparison (docs/studies.md): the paper's planner against baselines on four scenarios,
 # its rules in problems/studies/baselines.toml
 mnbv study baselines --workers 2 --force --quiet --out docs/studies/baselines > /dev/null
+mnbv study true_objective --workers 2 --force --quiet --out docs/studies/true_objective > /dev/null
 
 # sensitivity around the tuned set-up (one parameter at a time; rho does not enter the NLP)
 mnbv sweep olympic_rings --vary filter.q=0.1,0.36,1,3,10 --vary camera.pixel_sigma=0.288675134594813,1 \

@@ -26,6 +26,8 @@ KEY_OBJECTS = [
     ("mnbv_opt.realize.options", "mnbv_opt.realize.options.FlowOptions"),
     ("mnbv_opt.planners.base", "mnbv_opt.planners.base.Planner"),
     ("mnbv_opt.planners.mnbv", "mnbv_opt.planners.mnbv.MNBVPlanner"),
+    ("mnbv_opt.planners.direct", "mnbv_opt.planners.direct.DirectPlanner"),
+    ("mnbv_opt.planners.horizon", "mnbv_opt.planners.horizon.HorizonPlanner"),
     ("mnbv_opt.model.relative", "mnbv_opt.model.relative.next_best_view"),
     ("mnbv_opt.sim.montecarlo", "mnbv_opt.sim.montecarlo.run_study"),
     ("mnbv_opt.cli.app", "mnbv_opt.cli.app.build_parser"),

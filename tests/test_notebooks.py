@@ -25,7 +25,8 @@ MIN_IMAGES = {
     "02_barrier_vs_nlp.ipynb": 3,        # distributions, flow traces, rho sweep
     "03_paper_reproduction.ipynb": 16,   # Figs. 2-8, overlay, per-target (9), flow vs NLP (2), asymmetric (5)
     "04_covariance_model.ipynb": 3,      # range std, triangulation bias, NEES
-    "05_baselines.ipynb": 6,             # bars, error over time (4 scenarios), the small study's bars
+    "05_baselines.ipynb": 6,
+    "06_true_objective.ipynb": 5,        # one frame's bars, study bars, error over time (2 scenarios), the small study's bars             # bars, error over time (4 scenarios), the small study's bars
 }
 
 
