@@ -33,7 +33,7 @@ from mnbv_opt.sim.loop import RunResult, simulate_run
 from mnbv_opt.sim.montecarlo import StudyResult, run_study
 from mnbv_opt.sim.results import load_study, save_study
 from mnbv_opt.sim.scenarios import Scenario, bundled_scenario, load_scenario
-from mnbv_opt.twostage import SolveResult, run_realization, solve
+from mnbv_opt.twostage import DirectResult, SolveResult, run_realization, solve, solve_direct
 
 #: the hybrid loop's Monte Carlo study (an alias of :func:`run_study`)
 simulate = run_study
@@ -48,7 +48,8 @@ __all__ = [
     "NBVResult", "next_best_view", "potential", "potential_gradient", "h_gradient_analytic",
     "RealizationSpec", "Realization", "evaluate", "FlowOptions", "NLPOptions", "realize_flow", "realize_nlp",
     "Planner", "Frame", "Plan", "PLANNERS", "register", "make_planner", "MNBVPlanner", "MNBVOptions",
-    "Problem", "bundled_problems", "random_problem", "SolveResult", "solve", "run_realization",
+    "Problem", "bundled_problems", "random_problem", "SolveResult", "solve", "run_realization", "DirectResult",
+    "solve_direct",
     "Scenario", "load_scenario", "bundled_scenario", "simulate_run", "RunResult", "run_study", "simulate",
     "StudyResult", "save_study", "load_study",
 ]

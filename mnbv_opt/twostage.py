@@ -1,6 +1,11 @@
 """One mNBV instance, the paper's two stages: the objective's prior (5)/(6), the relative next best
 view (10)-(12) from the objective's current relative position, and the world-frame realization
 (13)-(25) by the barrier gradient flow and/or the Ipopt NLP, side by side.
+
+Next to them, :func:`solve_direct`: the ``"direct"`` planner's pose for the same instance (the next
+pose optimized on every target's criterion after the next observation, one NLP) and every target's
+posterior criterion at the current pose, at each realization of the paper's answer and at the
+direct pose, computed in numpy (:func:`posterior_criteria`), not taken from either optimizer.
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mnbv_opt.errors import InputError, SolverError
+from mnbv_opt.geometry import rotation_angle
 from mnbv_opt.io.problem import Problem
 from mnbv_opt.model.relative import NBVResult, next_best_view
 from mnbv_opt.planners.mnbv import REALIZATIONS, realization_name
@@ -181,3 +187,143 @@ def plan_instance(problem: Problem):
     from mnbv_opt.planners.base import make_planner
 
     return make_planner(problem.planner, problem.camera, problem.planner_options).plan(instance_frame(problem))
+
+
+# ------------------------------------------------------------------------ the direct planner's pose
+def posterior_criteria(camera, positions, covariances, r, R, criterion: str = "trace") -> tuple[np.ndarray, np.ndarray]:
+    """Each target's criterion after one image pair from the pose (r, R), in numpy.
+
+    A target at world ``x̂`` with position covariance A (world frame) inside the signed view (14) at
+    its relative position ``p = Rᵀ(x̂ - r)`` is fused by Lemma 2.1, ``Ξ = A - A (A + S)⁻¹ A`` with
+    ``S = R J Q Jᵀ Rᵀ``, J the Jacobian of (1) at the continuous pixels of p
+    (:meth:`~mnbv_opt.model.camera.StereoCamera.project`, :meth:`~mnbv_opt.model.camera.StereoCamera.jacobian`,
+    :func:`~mnbv_opt.model.filter.fused_covariance`); a target outside the view is not observed and
+    keeps its prior's criterion. Returns ``(values (n,), in_view (n,) bool)``.
+    """
+    from mnbv_opt.model.filter import fused_covariance
+    from mnbv_opt.planners.true_objective import criterion_value
+
+    X = np.asarray(positions, float).reshape(-1, 3)
+    A = np.asarray(covariances, float).reshape(-1, 3, 3)
+    r, R = np.asarray(r, float), np.asarray(R, float)
+    P = (X - r) @ R
+    seen = np.atleast_1d(np.asarray(camera.in_view(P), bool))
+    values = np.array(criterion_value(A, criterion), float)
+    if seen.any():
+        J = np.asarray(camera.jacobian(camera.project(P[seen]))).reshape(-1, 3, 3)
+        S = R @ (camera.pixel_sigma**2 * J @ np.swapaxes(J, 1, 2)) @ R.T
+        values[seen] = criterion_value(fused_covariance(A[seen], S), criterion)
+    return values, seen
+
+
+@dataclass
+class DirectResult:
+    """The direct planner's pose for one instance and every target's posterior criterion at each pose.
+
+    ``poses`` maps "current", each realization run ("flow", "nlp") and, when the direct solve
+    succeeded, "direct" to ``(position, rotation)``; ``criteria`` and ``in_view`` map the same names
+    to (n,) arrays (:func:`posterior_criteria`). ``ok`` is False when the direct planner gave no pose
+    of its own (an exception, or no NLP solve accepted); ``message`` then says why in one line.
+    ``nlp_criteria`` are the direct NLP's own values at its pose (``PosePlanner.solve``'s ``criteria``),
+    for the check against ``criteria["direct"]``; ``end`` is the plan's frame end (which limit bound).
+    """
+
+    objective: str
+    criterion: str
+    ok: bool
+    message: str
+    status: str
+    end: str | None
+    iterations: int
+    seconds: float
+    start: tuple
+    max_travel: float
+    poses: dict
+    criteria: dict
+    in_view: dict
+    nlp_criteria: np.ndarray | None = None
+
+    def supremum(self, name: str) -> float:
+        """The largest criterion over the targets at pose ``name`` (the direct planner's supremum objective)."""
+        return float(np.max(self.criteria[name]))
+
+    @property
+    def position(self):
+        return self.poses["direct"][0] if self.ok else None
+
+    @property
+    def rotation(self):
+        return self.poses["direct"][1] if self.ok else None
+
+    def to_dict(self) -> dict:
+        """The ``"direct"`` object of ``mnbv solve --json`` (docs/files.md)."""
+        d = {"ok": bool(self.ok), "message": self.message, "status": self.status, "end": self.end,
+             "objective": self.objective, "criterion": self.criterion,
+             "position": None, "rotation": None, "moved": None, "turned_deg": None,
+             "iterations": int(self.iterations), "seconds": float(self.seconds)}
+        r0, R0 = self.start
+        if self.ok:
+            r, R = self.poses["direct"]
+            d.update(position=[float(v) for v in r], rotation=[[float(v) for v in row] for row in R],
+                     moved=float(np.linalg.norm(r - r0)), turned_deg=math.degrees(rotation_angle(R0, R)))
+        d["posterior"] = {name: [float(v) for v in vals] for name, vals in self.criteria.items()}
+        d["in_view"] = {name: [bool(v) for v in vals] for name, vals in self.in_view.items()}
+        d["supremum"] = {name: self.supremum(name) for name in self.criteria}
+        return finite_or_null(d)
+
+
+def solve_direct(problem: Problem, result: SolveResult | None = None, options=None) -> DirectResult:
+    """The ``"direct"`` planner's pose for the instance, and each target's posterior criterion at the
+    current pose, at each realization of ``result`` (the paper's answer, :func:`solve`) and at the
+    direct pose (:func:`posterior_criteria`).
+
+    The frame is :func:`instance_frame` (the direct planner's "fused" form reads only the predicted
+    positions and position covariances); the options default to the supremum of the problem's
+    criterion (:class:`~mnbv_opt.planners.direct.DirectOptions`). The pose moves at most the
+    problem's step budget ``max_travel``, without a rotation limit, and keeps every target in view
+    with the problem's margin.
+
+    The first solve for a number of targets compiles the NLP's C code (about 20 s, cached on disk
+    under ``MNBV_CACHE_DIR``); later solves take milliseconds. A failure of the direct planner (an
+    exception, or no NLP solve accepted) is returned with ``ok = False`` and a one-line message, never
+    raised; the current pose and the paper's poses are still evaluated.
+    """
+    from mnbv_opt.planners.direct import DirectOptions, DirectPlanner
+
+    if options is None:
+        options = DirectOptions(criterion=problem.criterion)
+    criterion = options.criterion
+    poses = {"current": (problem.position.copy(), problem.rotation.copy())}
+    if result is not None:
+        for m in METHODS:
+            if m in result.results:
+                res = result.results[m]
+                poses[m] = (np.asarray(res.position, float), np.asarray(res.rotation, float))
+    ok, message, status, end, its, nlp_crit = False, "", "error", None, 0, None
+    t0 = time.perf_counter()
+    try:
+        planner = DirectPlanner(problem.camera, options)
+        plan = planner.plan(instance_frame(problem))
+        last = planner.last or {}
+        status, end, its = plan.status, plan.end, int(plan.iterations)
+        if last.get("ok"):
+            ok = True
+            poses["direct"] = (np.asarray(plan.position, float), np.asarray(plan.rotation, float))
+            nlp_crit = np.asarray(last["criteria"], float)[:, 0].copy()
+        else:
+            tried = last.get("tried") or []
+            why = "; ".join(f"{s} ({'warm' if w else 'cold'}): {st}" + (f" [{', '.join(pr)}]" if pr else "")
+                            for s, w, st, pr in tried)
+            message = f"no NLP solve accepted ({why or 'none tried'}); the planner's fallback: {status}"
+    except Exception as e:  # noqa: BLE001 - the direct pose is an addition: its failure must not end the report
+        text = str(e).strip().splitlines()[0] if str(e).strip() else ""
+        message = f"{type(e).__name__}: {text}" if text else type(e).__name__
+    seconds = time.perf_counter() - t0
+    criteria, in_view = {}, {}
+    for name, (r, R) in poses.items():
+        criteria[name], in_view[name] = posterior_criteria(problem.camera, problem.targets, problem.covariances, r, R,
+                                                           criterion)
+    return DirectResult(objective=options.objective, criterion=criterion, ok=ok, message=" ".join(message.split()),
+                        status=status, end=end, iterations=its, seconds=seconds,
+                        start=(problem.position.copy(), problem.rotation.copy()), max_travel=float(problem.max_travel),
+                        poses=poses, criteria=criteria, in_view=in_view, nlp_criteria=nlp_crit)

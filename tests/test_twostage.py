@@ -188,3 +188,103 @@ def test_options_are_passed_to_the_methods(monkeypatch):
     assert res.results["flow"].iterations <= 50 + 64  # a chunk may overrun the stop
     nlp_res = res.results["nlp"]
     assert not nlp_res.success and nlp_res.status == "Maximum_Iterations_Exceeded"
+
+
+# ------------------------------------------------------------------ solve_direct: the direct planner's pose
+#: instances whose every target stays in view (the first direct solve of each compiles its NLP, cached)
+DIRECT_EASY = ["olympic_instance", "single_target", "asymmetric_outlier"]
+_DIRECT: dict = {}
+
+
+def solved_direct(name: str):
+    from mnbv_opt.twostage import solve_direct
+
+    if name not in _DIRECT:
+        _DIRECT[name] = solve_direct(Problem.from_toml(PROBLEMS_DIR / f"{name}.toml"), solved(name))
+    return _DIRECT[name]
+
+
+@pytest.mark.parametrize("name", DIRECT_EASY)
+def test_direct_pose_is_no_worse_than_the_paper_on_the_true_objective(name):
+    d = solved_direct(name)
+    p = Problem.from_toml(PROBLEMS_DIR / f"{name}.toml")
+    assert d.ok and d.message == "" and list(d.criteria) == ["current", "flow", "nlp", "direct"]
+    r, R = d.poses["direct"]
+    assert np.linalg.norm(r - p.position) <= p.max_travel * (1 + 1e-9)
+    assert np.max(np.abs(R.T @ R - np.eye(3))) < 1e-10
+    for name_ in d.criteria:
+        assert d.in_view[name_].all()
+    # the supremum of the posterior criteria (the direct planner's objective): an empirical fact on these
+    # instances, not a theorem (the flow may travel beyond the step budget, and the NLP is not convex)
+    best_paper = min(d.supremum(m) for m in ("flow", "nlp"))
+    assert d.supremum("direct") <= best_paper * (1 + 1e-9)
+    assert d.supremum("direct") < d.supremum("current")
+
+
+@pytest.mark.parametrize("name", DIRECT_EASY)
+def test_direct_numpy_criteria_match_the_nlp(name):
+    d = solved_direct(name)
+    assert d.nlp_criteria is not None and d.nlp_criteria.shape == d.criteria["direct"].shape
+    np.testing.assert_allclose(d.criteria["direct"], d.nlp_criteria, rtol=1e-10, atol=0)
+
+
+def test_posterior_criteria_is_lemma_2_1():
+    from mnbv_opt.model.filter import fused_covariance
+    from mnbv_opt.twostage import posterior_criteria
+
+    p = Problem.from_toml(PROBLEMS_DIR / "olympic_instance.toml")
+    X, A = p.targets.copy(), p.covariances
+    X[1] = p.position - 2.0 * p.rotation[:, 2]  # behind the camera: not observed
+    vals, seen = posterior_criteria(p.camera, X, A, p.position, p.rotation, "trace")
+    assert seen.tolist() == [True, False, True, True, True]
+    S = p.camera.covariance((X[seen] - p.position) @ p.rotation, p.rotation)  # the CasADi graph's Σ
+    np.testing.assert_allclose(vals[seen], np.trace(fused_covariance(A[seen], S), axis1=1, axis2=2), rtol=1e-12)
+    assert vals[1] == np.trace(A[1])
+    assert np.all(vals[seen] < np.trace(A[seen], axis1=1, axis2=2))
+    det, _ = posterior_criteria(p.camera, X, A, p.position, p.rotation, "det")
+    assert det[1] == pytest.approx(np.linalg.det(A[1]), rel=1e-12)
+
+
+def test_direct_json_record_is_finite():
+    d = solved_direct("olympic_instance").to_dict()
+    assert list(d) == ["ok", "message", "status", "end", "objective", "criterion", "position", "rotation", "moved",
+                       "turned_deg", "iterations", "seconds", "posterior", "in_view", "supremum"]
+    assert d["ok"] is True and d["objective"] == "supremum" and d["criterion"] == "trace"
+    names = ["current", "flow", "nlp", "direct"]
+    for k in ("posterior", "in_view", "supremum"):
+        assert list(d[k]) == names
+    for nm in names:
+        assert len(d["posterior"][nm]) == 5 and all(np.isfinite(v) and v > 0 for v in d["posterior"][nm])
+        assert d["supremum"][nm] == max(d["posterior"][nm])
+    assert all(np.isfinite(v) for v in [*d["position"], *np.ravel(d["rotation"]), d["moved"], d["turned_deg"]])
+
+
+def test_direct_failure_is_reported_not_raised(monkeypatch):
+    from mnbv_opt.planners.direct import DirectPlanner
+    from mnbv_opt.twostage import solve_direct
+
+    def boom(self, frame):
+        raise RuntimeError("no pose today\nsecond line")
+
+    monkeypatch.setattr(DirectPlanner, "plan", boom)
+    p = Problem.from_toml(PROBLEMS_DIR / "olympic_instance.toml")
+    d = solve_direct(p, solved("olympic_instance"))
+    assert not d.ok and d.message == "RuntimeError: no pose today" and d.position is None
+    assert list(d.criteria) == ["current", "flow", "nlp"]
+    j = d.to_dict()
+    assert j["position"] is None and "direct" not in j["posterior"] and j["ok"] is False
+
+
+def test_direct_without_an_accepted_solve_says_so(monkeypatch):
+    from mnbv_opt.planners.direct import DirectPlanner
+    from mnbv_opt.twostage import solve_direct
+
+    def unsolved(self, frame, keep, margin, warm, solver):
+        return {"ok": False, "status": "Infeasible_Problem_Detected", "iterations": 3,
+                "problems": ["not solved: Infeasible_Problem_Detected"]}
+
+    monkeypatch.setattr(DirectPlanner, "solve", unsolved)
+    d = solve_direct(Problem.from_toml(PROBLEMS_DIR / "olympic_instance.toml"))
+    assert not d.ok and "direct" not in d.criteria and list(d.criteria) == ["current"]
+    assert d.message.startswith("no NLP solve accepted (sqp (cold): Infeasible_Problem_Detected")
+    assert "\n" not in d.message and "the planner's fallback" in d.message

@@ -18,8 +18,10 @@ from mnbv_opt.io.problem import Problem, bundled_problems
 from mnbv_opt.io.problem import resolve_problem_path as io_resolve
 from mnbv_opt.model.relative import DEFAULT_MAX_TRAVEL
 from mnbv_opt.planners.base import FAILURE_STATUSES
-from mnbv_opt.twostage import METHODS, finite_or_null, plan_instance, solve
+from mnbv_opt.twostage import METHODS, finite_or_null, plan_instance, solve, solve_direct
 
+#: a direct solve slower than this (s) says it compiled the NLP's C code (a compiled one takes milliseconds)
+COMPILED_SECONDS = 3.0
 #: ψ values a and b tie when ``|a - b| <= max(TIE_ATOL, TIE_RTOL * max(|a|, |b|))``
 TIE_RTOL, TIE_ATOL = 1e-6, 1e-12
 
@@ -179,6 +181,51 @@ def format_solve(problem, path, result) -> str:
     return "\n".join(lines)
 
 
+def format_direct(problem, direct) -> str:
+    """The direct planner's part of ``mnbv solve``: its pose and every target's posterior criterion
+    at the current pose, the paper's realization(s) and the direct pose."""
+    crit = direct.criterion
+    lines = [f"direct planner (the next pose on every target's {crit} after the next image pair, "
+             f"{direct.objective} over the targets; one NLP)"]
+    if direct.ok:
+        r, R = direct.poses["direct"]
+        moved = float(np.linalg.norm(r - problem.position))
+        rows = [["position (m)", _fmt_vec(r, 4)]]
+        for k in range(3):
+            rows.append([f"rotation row {k + 1}" if k == 0 else f"             {k + 1}", _fmt_vec(R[k], 5)])
+        rows += [["moved (m)", f"{moved:.4f}  (step budget {direct.max_travel:.4f}; {direct.end})"],
+                 ["turned (deg)", f"{_angle_deg(problem.rotation, R):.3f}"],
+                 ["solve", f"{direct.status}, {direct.iterations} iterations, {direct.seconds:.3f} s"
+                           + (" (with compiling the NLP's C code for this camera and number of targets; cached, "
+                              "later runs take well under a second)" if direct.seconds > COMPILED_SECONDS else "")]]
+        lines += _table(rows)
+    else:
+        lines.append(f"  direct planner failed: {direct.message}")
+    names = list(direct.criteria)
+    unit = {"trace": "m^2", "det": "m^6", "max_eig": "m^2"}.get(crit, "")
+    lines += ["", f"posterior {crit} of each target after the next image pair ({unit}; Lemma 2.1 in numpy at each pose)"]
+    rows = []
+    hidden = False
+    for i in range(problem.n):
+        row = [problem.label(i)]
+        for nm in names:
+            v = _fmt_float(float(direct.criteria[nm][i]), ".4e")
+            if not direct.in_view[nm][i]:
+                v += "*"
+                hidden = True
+            row.append(v)
+        rows.append(row)
+    sup = {nm: direct.supremum(nm) for nm in names}
+    rows.append(["supremum (max over targets)"] + [_fmt_float(sup[nm], ".4e") for nm in names])
+    base = sup["current"]
+    rows.append(["  vs current"] + [f"{(sup[nm] - base) / base * 100:+.3f} %" if base else "-" for nm in names])
+    lines += _table(rows, header=["target"] + names)
+    best = min(names, key=lambda nm: sup[nm])
+    lines.append(f"  lowest supremum: {best}" + ("  (* outside the view at that pose: not observed, the prior's value)"
+                                                  if hidden else ""))
+    return "\n".join(lines)
+
+
 def _dump(obj) -> str:
     return json.dumps(obj, allow_nan=False)
 
@@ -195,10 +242,17 @@ def _cmd_solve(args) -> int:
     if problem.planner != "mnbv":  # another registered planner: its plan for the instance
         return _solve_other(problem, path, args)
     result = solve(problem, method=args.realization)
+    direct = None if args.no_direct else solve_direct(problem, result)
     if args.json:
-        print(_dump(result.to_dict()))
+        d = result.to_dict()
+        if direct is not None:
+            d["direct"] = direct.to_dict()
+        print(_dump(d))
     else:
-        print(format_solve(problem, path, result))
+        text = format_solve(problem, path, result)
+        if direct is not None:
+            text += "\n\n" + format_direct(problem, direct)
+        print(text)
     failed = result.failures()
     if failed:
         raise CommandFailed(_failure_line(failed))
@@ -225,13 +279,18 @@ def add_solve_parser(sub) -> None:
         "solve",
         help="solve one mNBV instance: the relative next best view and its realization",
         description="Solve one problem file: the relative next best view, then its realization in the world "
-        "frame by the paper's barrier gradient flow and/or the Ipopt NLP.",
+        "frame by the paper's barrier gradient flow and/or the Ipopt NLP; next to them the direct planner's pose "
+        "(the next pose optimized on every target's posterior criterion, one NLP) and each target's posterior "
+        "criterion at the current pose, the paper's pose(s) and the direct pose.",
     )
     p.add_argument("problem", nargs="?", metavar="PROBLEM",
                    help="a problem file, or the name of a bundled one (default: olympic_instance)")
     p.add_argument("--realization", "--method", dest="realization", choices=("flow", "nlp", "both", "barrier"),
                    default="both", help="the realization: the paper's barrier flow ('flow'; 'barrier' is the same), "
                    "the Ipopt NLP, or both side by side (default)")
+    p.add_argument("--no-direct", dest="no_direct", action="store_true",
+                   help="skip the direct planner's pose and the table of posterior criteria (its first solve for a "
+                   "camera and a number of targets compiles C code, ~20 s, cached; later ones take well under a second)")
     p.add_argument("--json", action="store_true", help="print one JSON object and nothing else on stdout")
     p.set_defaults(func=_cmd_solve)
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -19,15 +20,41 @@ from mnbv_opt.realize.spec import Realization
 RESULT_KEYS = ["status", "position", "rotation", "psi", "psi_hat", "min_fov_margin", "iterations", "seconds"]
 TOP_KEYS = ["problem", "objective", "criterion", "objective_target", "relative"]
 REL_KEYS = ["start", "next_best_view", "value_before", "value_after"]
+DIRECT_KEYS = ["ok", "message", "status", "end", "objective", "criterion", "position", "rotation", "moved",
+               "turned_deg", "iterations", "seconds", "posterior", "in_view", "supremum"]
 
 
 def _is_num(v):
     return isinstance(v, float) or (isinstance(v, int) and not isinstance(v, bool))
 
 
-def check_schema(d, methods):
-    """The JSON object of `mnbv solve --json`, exactly."""
-    assert list(d) == TOP_KEYS + list(methods)
+def check_direct(d, methods, n):
+    """The "direct" object of `mnbv solve --json` (docs/files.md)."""
+    assert list(d) == DIRECT_KEYS
+    assert isinstance(d["ok"], bool) and isinstance(d["message"], str) and "\n" not in d["message"]
+    names = ["current", *methods] + (["direct"] if d["ok"] else [])
+    for k in ("posterior", "in_view", "supremum"):
+        assert list(d[k]) == names, k
+    for nm in names:
+        vals = d["posterior"][nm]
+        assert len(vals) == n and all(_is_num(v) and math.isfinite(v) and v > 0 for v in vals)
+        assert len(d["in_view"][nm]) == n and all(isinstance(v, bool) for v in d["in_view"][nm])
+        assert d["supremum"][nm] == max(vals)
+    if d["ok"]:
+        assert d["message"] == ""
+        assert len(d["position"]) == 3 and all(_is_num(v) for v in d["position"])
+        R = np.array(d["rotation"])
+        assert R.shape == (3, 3) and np.allclose(R.T @ R, np.eye(3), atol=1e-10)
+        assert _is_num(d["moved"]) and _is_num(d["turned_deg"]) and d["moved"] >= 0
+    else:
+        assert d["message"] and d["position"] is None and d["rotation"] is None and d["moved"] is None
+
+
+def check_schema(d, methods, direct=True):
+    """The JSON object of `mnbv solve --json`, exactly (with the "direct" object unless --no-direct)."""
+    assert list(d) == TOP_KEYS + list(methods) + (["direct"] if direct else [])
+    if direct:
+        check_direct(d["direct"], methods, len(d["direct"]["posterior"]["current"]))
     assert isinstance(d["problem"], str) and d["objective"] in ("supremum", "centroid")
     assert d["criterion"] in ("trace", "det", "max_eig")
     assert d["objective_target"] is None or (isinstance(d["objective_target"], int) and d["objective_target"] >= 0)
@@ -69,6 +96,44 @@ def test_solve_default_json_schema(capsys):
     assert d["relative"]["value_after"] <= d["relative"]["value_before"]
 
 
+def test_solve_direct_json(capsys):
+    code, out, err = run(capsys, "solve", "olympic_instance", "--json")
+    assert code == 0, err
+    d = json.loads(out)["direct"]
+    assert d["ok"] and d["objective"] == "supremum" and d["criterion"] == "trace"
+    assert d["moved"] <= 1 / 30 * (1 + 1e-9)
+    # the direct pose is the best of the four on the true objective (the supremum of the posterior traces)
+    assert d["supremum"]["direct"] <= min(d["supremum"]["flow"], d["supremum"]["nlp"]) * (1 + 1e-9)
+    assert d["supremum"]["direct"] < d["supremum"]["current"]
+
+
+def test_solve_no_direct(capsys):
+    code, out, err = run(capsys, "solve", "single_target", "--no-direct", "--json")
+    assert code == 0, err
+    check_schema(json.loads(out), ["flow", "nlp"], direct=False)
+    code, out, err = run(capsys, "solve", "single_target", "--no-direct")
+    assert code == 0 and "direct planner" not in out and "posterior" not in out
+
+
+def test_solve_direct_failure_is_one_line_and_keeps_the_rest(capsys, monkeypatch):
+    from mnbv_opt.planners.direct import DirectPlanner
+
+    def boom(self, frame):
+        raise RuntimeError("no pose today\nsecond line")
+
+    monkeypatch.setattr(DirectPlanner, "plan", boom)
+    code, out, err = run(capsys, "solve", "single_target")
+    assert code == 0 and err == "" and "Traceback" not in out
+    assert "  direct planner failed: RuntimeError: no pose today\n" in out and "second line" not in out
+    assert "world-frame realization" in out and "psi (m^2)" in out  # the paper's report is all there
+    assert "supremum (max over targets)" in out and "lowest supremum: nlp" in out
+    code, out, err = run(capsys, "solve", "single_target", "--json")
+    assert code == 0 and err == ""
+    d = json.loads(out)
+    check_schema(d, ["flow", "nlp"])
+    assert d["direct"]["ok"] is False and d["direct"]["message"] == "RuntimeError: no pose today"
+
+
 @pytest.mark.parametrize("method", ["flow", "nlp"])
 def test_solve_one_method_json(capsys, method):
     code, out, err = run(capsys, "solve", str(PROBLEMS_DIR / "single_target.toml"), "--method", method, "--json")
@@ -97,6 +162,15 @@ def test_solve_human_output(capsys):
     assert status.index("Solve_Succeeded") == header.index("nlp")
     # the header's step budget is the relative view's, and the report says the realizations' own travel
     assert "step budget 0.1 m" in out and "camera travel of the realizations: flow unlimited, nlp unlimited" in out
+    # the direct planner's pose and the table of posterior traces, one column per pose
+    for text in ("direct planner (the next pose on every target's trace", "moved (m)", "turned (deg)",
+                 "posterior trace of each target after the next image pair", "supremum (max over targets)",
+                 "vs current", "lowest supremum: direct"):
+        assert text in out, text
+    head = next(line for line in out.splitlines() if line.strip().startswith("target ") and "current" in line)
+    assert head.split() == ["target", "current", "flow", "nlp", "direct"]
+    rows = [line for line in out.splitlines() if line.strip().startswith("target ") and "'" in line]
+    assert len(rows) == 5 and all(len(r.split("   ")) > 1 for r in rows)
 
 
 def test_solve_subprocess_json():
@@ -299,7 +373,7 @@ def test_compare_json(capsys):
     assert list(d) == ["instances", "summary"]
     assert [i["problem"] for i in d["instances"]] == ["fov_binding", "random-000-easy", "random-001-binding"]
     for inst in d["instances"]:
-        check_schema({k: inst[k] for k in TOP_KEYS + ["flow", "nlp"]}, ["flow", "nlp"])
+        check_schema({k: inst[k] for k in TOP_KEYS + ["flow", "nlp"]}, ["flow", "nlp"], direct=False)  # compare runs no direct planner
         assert inst["lower_psi"] in ("flow", "nlp", "tie", "none")
         assert isinstance(inst["n"], int) and isinstance(inst["source"], str)
     s = d["summary"]
