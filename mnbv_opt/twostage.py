@@ -164,7 +164,8 @@ def solve(problem: Problem, method: str = "both") -> SolveResult:
 def instance_frame(problem: Problem):
     """The instance as one :class:`~mnbv_opt.planners.base.Frame`: the targets' predicted positions
     and covariances as the filters' predictions (velocity and acceleration zero with unit variance),
-    a frame of 1/30 s without process noise, the problem's pose, travel and margin."""
+    a frame of 1/30 s without process noise, the problem's pose, travel, margin and rotation limit
+    (``[planner.nlp] max_turn``, the one the paper's NLP realization keeps; none if not given)."""
     from mnbv_opt.model.filter import MotionModel, TargetFilters
     from mnbv_opt.planners.base import Frame
 
@@ -179,7 +180,8 @@ def instance_frame(problem: Problem):
     return Frame(k=0, camera=problem.camera, position=problem.position, rotation=problem.rotation,
                  predicted=TargetFilters(x, P), motion=MotionModel(1.0 / 30.0, "jerk", 0.0),
                  max_travel=problem.max_travel, margin=problem.margin, slack=slack, keep=keep,
-                 all_in_view=bool(keep.all()))
+                 all_in_view=bool(keep.all()),
+                 max_turn=float("inf") if problem.nlp.max_turn is None else float(problem.nlp.max_turn))
 
 
 def plan_instance(problem: Problem):
