@@ -36,7 +36,6 @@ STEPS = 2 if QUICK else 5          # N of the horizon planner in the small study
 
 # %%
 # %matplotlib inline
-import dataclasses
 import math
 
 import matplotlib.pyplot as plt

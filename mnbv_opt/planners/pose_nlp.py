@@ -56,24 +56,31 @@ from mnbv_opt.model.symbolic import sx_criterion, sx_exp_so3, sx_fov_linear
 POSE_OBJECTIVES = ("supremum", "mean", "centroid")
 #: the solvers: "sqp" (sqpmethod + DAQP, the default) and "ipopt" (the fallback, and a second method)
 SOLVERS = ("sqp", "ipopt")
-#: the field-of-view rows ask for this much more than the margin (m): a solver's constraint tolerance
-#: (1e-9) then never leaves a target short of the margin at the returned pose
-MARGIN_PAD = 1e-8
+#: the field-of-view rows ask for this much more than the margin (m): the solvers' constraint
+#: tolerance (1e-8, ``tol_pr`` and Ipopt's ``constr_viol_tol``) then never leaves a target short of the
+#: margin at the returned pose (a tenth of a micrometre: far below a pixel's footprint)
+MARGIN_PAD = 1e-7
 #: the accepted pose's checks: orthonormality of R (max entry of RᵀR - I), and the travel and turn
-#: over their limits by at most this much (relative; the scaled variables are then pulled back onto the ball)
+#: over their limits by at most rounding (relative)
 ORTHO_TOL = 1e-10
-LIMIT_RTOL = 1e-9
+LIMIT_RTOL = 1e-12
+#: a scaled translation or rotation vector the solver left outside its unit ball by at most this much
+#: (relative; the constraint tolerance on ‖u‖² is 1e-8) is pulled back onto it before the check: the
+#: pose moves by at most 1e-7 of a frame's travel and turn, nanometres, far inside :data:`MARGIN_PAD`
+PULL_RTOL = 1e-7
 
-#: above this many frames the solvers approximate the Hessian by L-BFGS: the exact Hessian of the
-#: Kalman chain grows like N² in size (2.3 million SX instructions at N = 5, 10.7 million at N = 10
-#: for five targets: too large to compile, slow on the virtual machine)
-EXACT_HESSIAN_STEPS = 2
+#: above this many frames the solvers approximate the Hessian by L-BFGS. The exact Hessian of the
+#: Kalman chain grows like N² in size (for five targets about 2.3 million SX instructions at N = 5 and
+#: 10.7 million at N = 10: too large to compile, slow on the virtual machine), but the SQP with
+#: L-BFGS did not converge within its iterations on the horizon problem (measured at N = 5): up to 5
+#: frames the exact Hessian is used, on the virtual machine where its code is too large to compile
+EXACT_HESSIAN_STEPS = 5
 
 SQP_OPTIONS = {
     "qpsol": "daqp",
     "qpsol_options": {"error_on_fail": False},
     "convexify_strategy": "eigen-clip",
-    "tol_pr": 1e-9,
+    "tol_pr": 1e-8,  # (1e-9 stalled at 2-7e-9 on horizon problems: the QP's own accuracy)
     "tol_du": 1e-7,
     "max_iter": 50,
     "print_iteration": False,
@@ -84,7 +91,7 @@ SQP_OPTIONS = {
     "show_eval_warnings": False,  # a trial step behind the camera gives a NaN: the solver steps back, the user needs no line
 }
 IPOPT_OPTIONS = {
-    "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-9, "bound_relax_factor": 0.0, "mu_strategy": "adaptive",
+    "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-9, "constr_viol_tol": 1e-8, "bound_relax_factor": 0.0, "mu_strategy": "adaptive",
               "mu_oracle": "loqo", "max_iter": 200, "warm_start_init_point": "yes", "mu_init": 1e-4,
               "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6},
     "print_time": False,
@@ -280,12 +287,12 @@ def pose_sequence(x: np.ndarray, steps: int, r0, R0, L: float, T: float) -> list
 
 def onto_ball(x: np.ndarray, steps: int) -> np.ndarray:
     """``x`` with every u_j and v_j pulled back onto the unit ball if the solver left it by at most
-    :data:`LIMIT_RTOL` (beyond that, unchanged: the check then refuses the pose)."""
+    :data:`PULL_RTOL` (beyond that, unchanged: the check then refuses the pose)."""
     x = np.array(x, float)
     for j in range(steps):
         for a in (6 * j, 6 * j + 3):
             nrm = math.sqrt(float(x[a: a + 3] @ x[a: a + 3]))
-            if 1.0 < nrm <= 1.0 + LIMIT_RTOL:
+            if 1.0 < nrm <= 1.0 + PULL_RTOL:
                 x[a: a + 3] /= nrm
     return x
 

@@ -27,7 +27,6 @@ before ``travel_limit``, as for the NLP realization) or ``view_reached`` when no
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass, replace
 
 import numpy as np
