@@ -18,7 +18,7 @@ from mnbv_opt.viz.style import new_figure, plain_log_axis, save_figure, written
 
 #: the paper's planner in the study's colours: its realizations as elsewhere (flow orange, NLP purple)
 KIND_COLORS = {"static": "0.45", "orbit": "tab:green", "approach": "darkgoldenrod", "random": "tab:pink",
-               "independent": "tab:cyan", "isotropic": "tab:olive"}
+               "independent": "tab:cyan", "isotropic": "tab:olive", "direct": "tab:red", "horizon": "tab:blue"}
 #: the paper's planner: its realization's colour (:mod:`mnbv_opt.viz.style`), darker for the centroid objective
 MNBV_COLORS = {("flow", "supremum"): "tab:orange", ("flow", "centroid"): "#b35400",
                ("nlp", "supremum"): "tab:purple", ("nlp", "centroid"): "#4b1f73"}
@@ -33,9 +33,11 @@ def planner_colors(board: dict) -> dict:
         t = p.get("table") or {}
         col = KIND_COLORS.get(p["kind"]) if p["kind"] != "mnbv" else \
             MNBV_COLORS.get((t.get("realization", "flow"), t.get("objective", "supremum")))
-        if col is None or col in used:
+        while col is None or col in used:  # the next palette colour no planner has yet (any, once all are)
             col = PALETTE[k % len(PALETTE)]
             k += 1
+            if k > len(PALETTE) and col in used:
+                break
         used.add(col)
         out[p["label"]] = col
     return out

@@ -2,6 +2,7 @@
 leaderboard that does not depend on how the runs were spread."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,6 +10,8 @@ import pytest
 from mnbv_opt.errors import InputError
 from mnbv_opt.sim.comparison import load_study_file, run_comparison, study_cells
 from mnbv_opt.sim.leaderboard import deterministic_part, holm, load_leaderboard, paired
+
+ROOT = Path(__file__).resolve().parents[2]
 
 STUDY = """
 [study]
@@ -164,6 +167,25 @@ def test_the_bundled_study_follows_its_stated_rules():
     assert spec.runs == math.ceil(n)
     ref = spec.planner(spec.reference)
     assert ref.kind == "mnbv" and ref.table.get("objective") == "supremum" and "realization" not in ref.table
+    assert spec.angular_speed_factor == 2.0
+
+
+def test_the_true_objective_study_follows_its_stated_rules():
+    """100 runs detect a 0.29-sd paired shift with 80 % power at 5 % (the baselines rule solved for the
+    shift); the reference is the paper's flow with the supremum; every planner plans for the supremum."""
+    import math
+
+    from scipy.stats import norm
+
+    spec = load_study_file("true_objective")
+    assert spec.runs == 100
+    shift = (norm.ppf(0.975) + norm.ppf(0.8)) / math.sqrt(spec.runs * 3 / math.pi)
+    assert round(shift, 2) == 0.29
+    text = (ROOT / "problems" / "studies" / "true_objective.toml").read_text()
+    assert f"shift of {shift:.2f} standard deviations" in text
+    ref = spec.planner(spec.reference)
+    assert ref.kind == "mnbv" and "realization" not in ref.table
+    assert all(p.table.get("objective") == "supremum" for p in spec.planners)
     assert spec.angular_speed_factor == 2.0
 
 
