@@ -157,12 +157,28 @@ def _claims(summary: dict) -> list[str]:
     return ["  " + line for line in paper_verdicts(summary)]
 
 
+def _with_cli_planner(args, resolve_scenario, with_planner):
+    """The scenario of ``args`` with ``--set`` applied; with ``--planner`` another kind than the
+    file's, the ``planner.*`` overrides are that planner's keys (``--planner horizon --set
+    planner.steps=5``), the rest apply to the file."""
+    from mnbv_opt.io.tomlfile import apply_overrides, normalize_overrides
+
+    pairs = normalize_overrides(args.overrides)
+    if args.planner is None:
+        return resolve_scenario(args.scenario, args.overrides)
+    mine = [(k, v) for k, v in pairs if k.startswith("planner.")]
+    scn = resolve_scenario(args.scenario, [(k, v) for k, v in pairs if not k.startswith("planner.")])
+    if args.planner == scn.planner:
+        return resolve_scenario(args.scenario, args.overrides)
+    table = apply_overrides({}, [(k[len("planner."):], v) for k, v in mine])
+    where = f"--planner {args.planner}" + (f" --set {', '.join(k for k, _ in mine)}" if mine else "")
+    return with_planner(scn, args.planner, table, where)
+
+
 def cmd_simulate(args) -> int:
     from mnbv_opt.sim.scenarios import format_overrides, resolve_scenario, with_planner
 
-    scn = resolve_scenario(args.scenario, args.overrides)
-    if args.planner is not None and args.planner != scn.planner:
-        scn = with_planner(scn, args.planner)
+    scn = _with_cli_planner(args, resolve_scenario, with_planner)
     objectives = None if args.objective == "both" else (args.objective,)
     out = Path(args.out) if args.out else Path("results") / scn.name
     summary = _run(scn, objectives, args, out, realization=args.realization, seed=args.seed)

@@ -114,3 +114,17 @@ def test_simulate_set_is_recorded_in_the_study_folder(tmp_path, capsys):
     assert code == 2 and "holds another study" in err and "overrides" in err
     with np.load(out / "centroid.npz") as z:
         assert z["error"].shape == (2, 12, 5)
+
+
+def test_simulate_another_planner_takes_its_own_keys_from_set(tmp_path, capsys):
+    """--planner with another kind than the file's: the planner.* overrides are that planner's keys."""
+    out = tmp_path / "h"
+    code, stdout, err = run(capsys, "simulate", "olympic_rings", "--objective", "supremum", "--planner", "horizon",
+                            "--set", "planner.steps=1", "--set", "filter.q=0.4", *TINY, "--no-plots", "--out", out)
+    assert code == 0, err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["planner"] == "horizon" and summary["planner_options"]["steps"] == 1
+    assert summary["overrides"]["filter.q"] == 0.4
+    code, _, err = run(capsys, "simulate", "olympic_rings", "--planner", "horizon", "--set", "planner.stepz=2",
+                       *TINY, "--no-plots", "--out", tmp_path / "bad")
+    assert code == 2 and err.count("\n") == 1 and "stepz" in err

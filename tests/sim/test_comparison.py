@@ -170,21 +170,22 @@ def test_the_bundled_study_follows_its_stated_rules():
     assert spec.angular_speed_factor == 2.0
 
 
-def test_the_true_objective_study_follows_its_stated_rules():
-    """100 runs detect a 0.29-sd paired shift with 80 % power at 5 % (the baselines rule solved for the
-    shift); the reference is the paper's flow with the supremum; every planner plans for the supremum."""
+@pytest.mark.parametrize("name, runs, realization", [("true_objective", 100, None), ("horizon_pilot", 20, "nlp")])
+def test_the_true_objective_studies_follow_their_stated_rules(name, runs, realization):
+    """The runs detect the paired shift the file states with 80 % power at 5 % (the baselines rule
+    solved for the shift); the reference is the paper's planner with the stated realization; every
+    planner plans for the supremum under the rotation limit 2 v / d."""
     import math
 
     from scipy.stats import norm
 
-    spec = load_study_file("true_objective")
-    assert spec.runs == 100
+    spec = load_study_file(name)
+    assert spec.runs == runs
     shift = (norm.ppf(0.975) + norm.ppf(0.8)) / math.sqrt(spec.runs * 3 / math.pi)
-    assert round(shift, 2) == 0.29
-    text = (ROOT / "problems" / "studies" / "true_objective.toml").read_text()
-    assert f"shift of {shift:.2f} standard deviations" in text
+    text = (ROOT / "problems" / "studies" / f"{name}.toml").read_text()
+    assert f"shift of {shift:.2f}" in " ".join(text.replace("#", " ").split())
     ref = spec.planner(spec.reference)
-    assert ref.kind == "mnbv" and "realization" not in ref.table
+    assert ref.kind == "mnbv" and ref.table.get("realization") == realization
     assert all(p.table.get("objective") == "supremum" for p in spec.planners)
     assert spec.angular_speed_factor == 2.0
 
