@@ -12,6 +12,7 @@ import time
 import numpy as np
 
 from mnbv_opt.bench.frame import bench_frame, bench_scaling
+from mnbv_opt.bench.pose import bench_pose_planners, format_pose, pose_values
 from mnbv_opt.bench.suite import (
     TARGETS,
     _say,
@@ -73,6 +74,8 @@ def evaluate_targets(res: dict) -> list[dict]:
         vals["frame_500"] = sc["simulate_run"]["500"]["per_frame"]["median"]
     if sc:
         vals["linear_scaling"] = sc["fit_normalized"]["max_rel_residual"]
+    if "pose_planners" in res:
+        vals.update(pose_values(res["pose_planners"]))
     out = []
     for key, (desc, limit, unit, kind) in TARGETS.items():
         if key not in vals:
@@ -96,6 +99,7 @@ def run(quick: bool = False, full_study: bool = False, progress: bool = False) -
         ("monte_carlo", "Monte Carlo throughput", lambda: bench_monte_carlo(quick, full_study)),
         ("frame_scaling", "frame cost against n", lambda: bench_scaling(quick)),
         ("peers", "peers", lambda: bench_peers(quick, res)),
+        ("pose_planners", "pose planners (direct, horizon) against the paper's", lambda: bench_pose_planners(quick, progress=progress)),
     )
     for key, label, fn in steps:
         _say(progress, f"{label} ...")
@@ -252,16 +256,24 @@ def format_report(res: dict) -> str:
                          f"{p['speedup']:.0f}x", f"same {len(p['frames'])} frames and states"])
         lines += _rows_table(rows, ["peer", "peer time", "ours", "ratio", "agreement"])
 
-    tg = res.get("targets")
-    if tg:
-        lines += ["", "Targets" + (" (a --quick run: tiny samples, indicative only)" if res.get("quick") else "")]
-        rows = []
-        for t in tg:
-            v = fmt_time(t["value"]) if t["unit"] == "s" else (f"{t['value']:.1f}x" if t["unit"] == "x" else f"{100 * t['value']:.0f}%")
-            lim = fmt_time(t["limit"]) if t["unit"] == "s" else (f"{t['limit']:.0f}x" if t["unit"] == "x" else f"{100 * t['limit']:.0f}%")
-            rows.append([t["target"], ("<= " if t["kind"] == "max" else ">= ") + lim, v, "PASS" if t["pass"] else "FAIL"])
-        lines += _rows_table(rows, ["target", "limit", "measured", ""])
+    po = res.get("pose_planners")
+    if po:
+        lines += ["", *format_pose(po)]
+
+    if res.get("targets"):
+        lines += ["", *format_targets(res)]
     return "\n".join(lines)
+
+
+def format_targets(res: dict) -> list[str]:
+    """The targets' table of a result (its ``targets``: met, PASS, or missed, FAIL, with the measured value)."""
+    lines = ["Targets" + (" (a --quick run: tiny samples, indicative only)" if res.get("quick") else "")]
+    rows = []
+    for t in res["targets"]:
+        v = fmt_time(t["value"]) if t["unit"] == "s" else (f"{t['value']:.1f}x" if t["unit"] == "x" else f"{100 * t['value']:.0f}%")
+        lim = fmt_time(t["limit"]) if t["unit"] == "s" else (f"{t['limit']:.0f}x" if t["unit"] == "x" else f"{100 * t['limit']:.0f}%")
+        rows.append([t["target"], ("<= " if t["kind"] == "max" else ">= ") + lim, v, "PASS" if t["pass"] else "FAIL"])
+    return lines + _rows_table(rows, ["target", "limit", "measured", ""])
 
 
 def main(argv=None) -> int:

@@ -3,7 +3,7 @@ instances and to the same tolerances (``mnbv bench``, ``benchmarks/run_benchmark
 
 Every function returns a plain dict (times in seconds, JSON-ready); :func:`mnbv_opt.bench.report.run`
 collects them, with the frame benchmarks of :mod:`mnbv_opt.bench.frame`, under the keys ``relative_nbv``, ``flow_realization``, ``nlp_realization``, ``frame``, ``monte_carlo``,
-``frame_scaling``, ``peers``, ``full_study`` and ``targets`` (the speed targets, pass/fail), plus
+``frame_scaling``, ``peers``, ``pose_planners`` (:mod:`mnbv_opt.bench.pose`), ``full_study`` and ``targets`` (the speed targets, pass/fail), plus
 ``machine`` (load average, versions, compiler flags). :func:`mnbv_opt.bench.report.format_report` renders the table.
 
 Timings are medians with the 10th and 90th percentiles over repeated calls (``{"median", "p10",
@@ -47,7 +47,13 @@ TARGETS = {
     "full_study": ("whole study, 2 objectives x 100 runs, 2 workers", 30.0, "s", "max"),
     "frame_500": ("frame with 500 targets (simulate_run)", 5e-3, "s", "max"),
     "linear_scaling": ("frame cost linear in n (line fit to the normalized frame: largest residual)", 0.25, "", "max"),
+    "direct_warm": ("direct planner, warm, 5 targets, per frame", 1e-3, "s", "max"),
+    "horizon_10_warm": ("horizon planner N = 10, warm, 5 targets, per frame", 10e-3, "s", "max"),
+    "direct_build": ("direct planner: build + compile, fresh process, empty cache", 30.0, "s", "max"),
+    "horizon_10_build": ("horizon N = 10: build + compile, fresh process, empty cache", 30.0, "s", "max"),
 }
+#: the targets a --quick run does not measure (no horizon N = 10, no build in a fresh process)
+QUICK_SKIPS = ("horizon_10_warm", "direct_build", "horizon_10_build")
 
 SCALING_N = (5, 20, 100, 500)
 

@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from mnbv_opt.bench import frame, report, suite
+from mnbv_opt.bench import frame, pose, report, suite
 from mnbv_opt.cli.app import main
 from mnbv_opt.model.filter import MotionModel, filter_bank, initialize, predict, update
 from mnbv_opt.model.relative import next_best_view, planner, planner_chunk, planner_pair, sx_trace_h_grad
@@ -17,7 +17,7 @@ from mnbv_opt.model.symbolic import camera_graphs
 from conftest import random_rotation, random_spd
 
 KEYS = ["relative_nbv", "flow_realization", "nlp_realization", "frame", "monte_carlo", "frame_scaling", "peers",
-        "full_study", "targets", "machine"]
+        "pose_planners", "full_study", "targets", "machine"]
 STAT_KEYS = {"median", "p10", "p90", "mean", "n"}
 
 
@@ -67,18 +67,63 @@ def test_quick_json_has_every_item(quick_json):
     assert pe["numpy_nbv"]["ratio_vs_planner"] > 0 and pe["slsqp"]["ratio_vs_cold"] > 0
     assert "ratio" in pe["pymanopt"] or "skipped" in pe["pymanopt"]
     keys = [t["key"] for t in d["targets"]]
-    assert keys == list(suite.TARGETS)
+    assert keys == [k for k in suite.TARGETS if k not in suite.QUICK_SKIPS]  # --quick: no N = 10, no fresh build
     assert all(isinstance(t["pass"], bool) for t in d["targets"])
 
 
 def test_human_report(quick_json):
     text = report.format_report(quick_json)
     for word in ("relative NBV", "flow realization", "NLP", "frame", "Monte Carlo", "whole study",
-                 "Where the time goes", "Peers", "Targets"):
+                 "Where the time goes", "Peers", "Pose planners", "direct, one frame ahead", "horizon, N = 2",
+                 "Targets"):
         assert word in text, word
     # one verdict per target, the same as in the JSON
     verdicts = [ln.split()[-1] for ln in text.splitlines() if ln.rstrip().endswith(("PASS", "FAIL"))]
     assert verdicts == ["PASS" if t["pass"] else "FAIL" for t in quick_json["targets"]]
+
+
+def test_quick_pose_planners(quick_json):
+    """The pose planners' section of --quick: every planner on the same recorded frames, finite positive
+    times, ratios to the paper's planner, fallbacks counted for the NLP planners, the target judged."""
+    po = quick_json["pose_planners"]
+    assert po["targets"] == 5 and po["frames"] == pose.FRAMES[1] and po["steps"] == list(pose.QUICK_STEPS)
+    assert po["max_turn_rad"] == pytest.approx(pose.ANGULAR_SPEED_FACTOR * 1.0 / 1.5 / 30)
+    labels = ["mnbv_flow", "mnbv_nlp", "direct", *(f"horizon_{n}" for n in pose.QUICK_STEPS)]
+    assert list(po["planners"]) == labels
+    for label, d in po["planners"].items():
+        assert _is_stats(d["time"]) and d["time"]["median"] > 0 and np.isfinite(d["time"]["p90"]), label
+        assert d["frames_timed"] == d["time"]["n"] and 1 <= d["frames_timed"] <= d["frames_recorded"] == po["frames"] - 1
+        assert d["first_plan_s"] > 0 and d["ratio_vs_nlp"] > 0 and d["ratio_vs_flow"] > 0
+        assert sum(d["statuses"].values()) == d["frames_timed"]
+        if label.startswith("mnbv"):
+            assert d["fallback_frames"] is None  # no "tried" record
+        else:
+            assert 0 <= d["fallback_frames"] <= d["solved_frames"] <= d["frames_timed"]
+    assert po["planners"]["mnbv_nlp"]["ratio_vs_nlp"] == pytest.approx(1.0)
+    assert po["planners"]["mnbv_flow"]["ratio_vs_flow"] == pytest.approx(1.0)
+    assert "skipped" in po["build"]
+    t = {x["key"]: x for x in quick_json["targets"]}
+    assert t["direct_warm"]["value"] == po["planners"]["direct"]["time"]["median"]
+    assert isinstance(t["direct_warm"]["pass"], bool)
+
+
+def test_pose_targets_and_build_rows():
+    """The pose targets from a full result (fake numbers), and the build table's rows."""
+    st = {"median": 2e-3, "p10": 1e-3, "p90": 3e-3, "mean": 2e-3, "n": 3}
+    row = {"planner": "x", "time": st, "frames_timed": 3, "frames_recorded": 60, "first_plan_s": 1.0,
+           "fallback_build_s": 0.0, "statuses": {"converged": 3}, "fallback_frames": 1, "solved_frames": 3,
+           "budget_s": 60.0, "ratio_vs_nlp": 1.0, "ratio_vs_flow": 10.0}
+    build = {"first_plan_s": 20.0, "fallback_build_s": 5.0, "total_s": 25.0, "cached_s": 1.0, "process_s": 27.0,
+             "oracles_compiled": 2, "libraries": []}
+    res = {"scenario": "s", "targets": 5, "frames": 61, "max_turn_rad": 0.04, "recorded_by": "mnbv (flow)",
+           "planners": {k: {**row, "planner": k} for k in ("mnbv_flow", "mnbv_nlp", "direct", "horizon_10")},
+           "build": {"direct": {**build, "planner": "direct"},
+                     "horizon_10": {**build, "total_s": 45.0, "oracles_compiled": 0, "planner": "horizon"}}}
+    t = {x["key"]: (x["value"], x["pass"]) for x in report.evaluate_targets({"pose_planners": res})}
+    assert t == {"direct_warm": (2e-3, False), "horizon_10_warm": (2e-3, True), "direct_build": (25.0, True),
+                 "horizon_10_build": (45.0, False)}
+    text = "\n".join(pose.format_pose(res))
+    assert "Build + compile" in text and "virtual machine" in text and "timed on the first frames only" in text
 
 
 def test_script_and_cli_share_options():
