@@ -264,8 +264,10 @@ def _library(name: str, code: bytes, key: str, flags: tuple | None = None) -> Pa
 
 #: the C flags of a solver's compiled oracle (:func:`compiled_nlpsol`): its Hessians are long
 #: straight-line code, which ``-O1`` compiles several times faster than ``-O3`` for a few per cent
-#: of run time
+#: of run time; ``-O0`` (``fast=False``) compiles about five times faster again and runs about half
+#: as fast, for a solver that only runs when another fails
 NLP_CFLAGS = ("-O1", "-ffp-contract=off")
+NLP_CFLAGS_QUICK = ("-O0", "-ffp-contract=off")
 
 
 #: the oracle Functions a solver may call (sqpmethod: nlp_fg, nlp_jac_fg, nlp_hess_l, ...; Ipopt:
@@ -286,20 +288,22 @@ def _oracle_code(S: ca.Function, name: str) -> bytes:
         return _inline_minmax((Path(tmp) / f"{name}.c").read_bytes())
 
 
-def compiled_nlpsol(name: str, plugin: str, nlp: dict, opts: dict) -> ca.Function:
+def compiled_nlpsol(name: str, plugin: str, nlp: dict, opts: dict, fast: bool = True) -> ca.Function:
     """``casadi.nlpsol(name, plugin, nlp, opts)`` whose oracle (objective, constraints and their
     derivatives, the Functions the solver calls) is natively compiled and cached like
     :func:`compiled`: the solver's ``generate_dependencies`` C code, hashed, compiled once into the
     cache and loaded by every later process. Without a compiler (or with ``MNBV_COMPILE=0``), or when
-    compilation fails, the solver on the virtual machine (same results to rounding, slower)."""
+    compilation fails, the solver on the virtual machine (same results to rounding, slower).
+    ``fast``: compiled with :data:`NLP_CFLAGS` (else :data:`NLP_CFLAGS_QUICK`, for a fallback)."""
     S = ca.nlpsol(name, plugin, nlp, opts)
+    flags = NLP_CFLAGS if fast else NLP_CFLAGS_QUICK
     if not compile_enabled():
         return S
     code = _oracle_code(S, name)
-    salt = (_compiler() or "").encode() + " ".join(NLP_CFLAGS).encode() + plugin.encode()
+    salt = (_compiler() or "").encode() + " ".join(flags).encode() + plugin.encode()
     key = hashlib.sha256(code + salt).hexdigest()[:20]
     with _LOCK:
-        lib = _library(f"{name}_oracle", code, key, NLP_CFLAGS)
+        lib = _library(f"{name}_oracle", code, key, flags)
         if lib is None:
             return S
         try:

@@ -183,3 +183,32 @@ def test_compile_notice_once_and_not_on_loads(tmp_path, monkeypatch, capsys):
     monkeypatch.delenv("MNBV_COMPILE_NOTICE")
     comp.compiled(F)
     assert capsys.readouterr().err == ""
+
+
+@needs_compiler
+@pytest.mark.parametrize("plugin, opts", [
+    ("sqpmethod", {"qpsol": "daqp", "qpsol_options": {"error_on_fail": False}, "print_iteration": False,
+                   "print_header": False, "print_status": False, "print_time": False}),
+    ("ipopt", {"ipopt": {"print_level": 0, "sb": "yes"}, "print_time": False}),
+])
+def test_compiled_nlpsol_solves_as_the_virtual_machine_and_is_cached(tmp_path, monkeypatch, plugin, opts):
+    """A solver whose oracle is compiled reaches the virtual machine's answer (a small constrained NLP
+    with a known optimum), its library lands in the cache once, and a second build loads it."""
+    _fresh(monkeypatch, tmp_path)
+    x, p = ca.SX.sym("x", 2), ca.SX.sym("p")
+    nlp = {"x": x, "p": p, "f": (x[0] - p) ** 2 + (x[1] - 2) ** 4 + ca.sin(x[0] * x[1]), "g": ca.sumsqr(x)}
+    args = {"x0": [0.5, 0.5], "p": 1.3, "lbg": -np.inf, "ubg": 1.0}
+    ref = ca.nlpsol("ref", plugin, nlp, opts)(**args)
+    S = comp.compiled_nlpsol("tiny", plugin, nlp, opts)
+    libs = sorted(tmp_path.glob("tiny_oracle_*.so"))
+    assert len(libs) == 1
+    got = S(**args)
+    np.testing.assert_allclose(np.array(got["x"]), np.array(ref["x"]), atol=1e-8)
+    assert float(got["g"]) == pytest.approx(1.0, abs=1e-8)  # the constraint is active at the optimum
+    mtime = libs[0].stat().st_mtime_ns
+    S2 = comp.compiled_nlpsol("tiny", plugin, nlp, opts)
+    assert sorted(tmp_path.glob("tiny_oracle_*.so")) == libs and libs[0].stat().st_mtime_ns == mtime
+    np.testing.assert_allclose(np.array(S2(**args)["x"]), np.array(ref["x"]), atol=1e-8)
+    quick = comp.compiled_nlpsol("tiny", plugin, nlp, opts, fast=False)  # other flags: another library
+    assert len(list(tmp_path.glob("tiny_oracle_*.so"))) == 2
+    np.testing.assert_allclose(np.array(quick(**args)["x"]), np.array(ref["x"]), atol=1e-8)

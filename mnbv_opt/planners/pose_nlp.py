@@ -161,7 +161,8 @@ class PoseNLP:
                 else:
                     opts["ipopt"] = {**opts["ipopt"], "hessian_approximation": "limited-memory"}
             name = f"pose_nlp_{self.objective}_{self.criterion}_{self.n}_{self.steps}_{kind}"
-            B = self.solvers[kind] = BufferedSolver(compiled_nlpsol(name, plugin, self.nlp, opts))
+            # (Ipopt is the fallback: its oracle compiles with the quick flags, see compiled_nlpsol)
+            B = self.solvers[kind] = BufferedSolver(compiled_nlpsol(name, plugin, self.nlp, opts, fast=kind == "sqp"))
             self.solver_seconds[kind] = time.perf_counter() - t0
         return B
 
