@@ -214,20 +214,13 @@ class PosePlanner(Planner):
         s_now = float(frame.slack[keep].min())
         margins = [frame.margin] if s_now >= frame.margin else [frame.margin, max(0.5 * s_now, 0.0)]
         first = self.options.solver
-        solvers = [first] + [s for s in SOLVERS if s != first]
-        its = 0
-        tried = []
-        res = None
-        for m in margins:
-            for solver in solvers:
-                for warm in ((self._warm, None) if self._warm is not None else (None,)):
-                    res = self.solve(frame, keep, m, warm, solver)
-                    its += res["iterations"]
-                    tried.append((solver, warm is not None, res["status"], tuple(res["problems"])))
-                    if res["ok"]:
-                        break
-                if res["ok"]:
-                    break
+        attempts = [(m, solver, warm) for m in margins for solver in [first] + [s for s in SOLVERS if s != first]
+                    for warm in ((self._warm, None) if self._warm is not None else (None,))]
+        its, tried, res = 0, [], None
+        for m, solver, warm in attempts:  # until one solve passes the check
+            res = self.solve(frame, keep, m, warm, solver)
+            its += res["iterations"]
+            tried.append((solver, warm is not None, res["status"], tuple(res["problems"])))
             if res["ok"]:
                 break
         self.last = {"tried": tried, **(res or {})}
@@ -246,8 +239,8 @@ class PosePlanner(Planner):
             end = "turn_limit"
         elif np.linalg.norm(x[:3]) >= ACTIVE:
             end = "travel_limit"
-        target = int(np.argmax(res["criteria"][:, 0])) if self.options.objective != "centroid" else None
-        if target is not None and self.options.objective != "centroid":
+        target = None  # the supremum's and the mean's worst kept target at the first planned pose
+        if self.options.objective != "centroid":
             target = int(np.flatnonzero(keep)[np.argmax(res["criteria"][keep, 0])])
         return Plan(position=r1, rotation=R1, status="converged", margin=res["margin"], iterations=its, target=target,
                     end=end)
