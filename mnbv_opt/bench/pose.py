@@ -257,6 +257,8 @@ def pose_values(res: dict) -> dict:
     for label, key in (("direct", "direct_build"), (f"horizon_{BUILD_STEPS}", "horizon_10_build")):
         if isinstance(b.get(label), dict) and b[label].get("total_s") is not None:
             vals[key] = b[label]["total_s"]
+            # "once, cached": a build whose oracle could not be compiled is paid again by every process
+            vals[key + "_cached"] = b[label].get("oracles_compiled", 0) > 0
     return vals
 
 

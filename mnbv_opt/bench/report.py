@@ -82,6 +82,9 @@ def evaluate_targets(res: dict) -> list[dict]:
             continue
         v = vals[key]
         ok = v <= limit if kind == "max" else v >= limit
+        if vals.get(key + "_cached") is False:  # a build target: met only when the result is cached
+            ok = False
+            desc = f"{desc} (nothing cached: every process builds it again)"
         out.append({"key": key, "target": desc, "limit": limit, "unit": unit, "kind": kind, "value": v, "pass": bool(ok)})
     return out
 

@@ -122,6 +122,11 @@ def test_pose_targets_and_build_rows():
     t = {x["key"]: (x["value"], x["pass"]) for x in report.evaluate_targets({"pose_planners": res})}
     assert t == {"direct_warm": (2e-3, False), "horizon_10_warm": (2e-3, True), "direct_build": (25.0, True),
                  "horizon_10_build": (45.0, False)}
+    # a build under the limit that caches nothing (its oracle too large to compile) does not meet "once, cached"
+    res["build"]["horizon_10"]["total_s"] = 20.0
+    rows = {x["key"]: x for x in report.evaluate_targets({"pose_planners": res})}
+    assert rows["horizon_10_build"]["value"] == 20.0 and not rows["horizon_10_build"]["pass"]
+    assert "nothing cached" in rows["horizon_10_build"]["target"] and rows["direct_build"]["pass"]
     text = "\n".join(pose.format_pose(res))
     assert "Build + compile" in text and "virtual machine" in text and "timed on the first frames only" in text
 
