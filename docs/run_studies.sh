@@ -41,6 +41,7 @@ done
 # its rules in problems/studies/baselines.toml
 mnbv study baselines --workers 2 --force --quiet --out docs/studies/baselines > /dev/null
 mnbv study true_objective --workers 2 --force --quiet --out docs/studies/true_objective > /dev/null
+mnbv study horizon_pilot --workers 2 --force --quiet --out docs/studies/horizon_pilot > /dev/null
 
 # sensitivity around the tuned set-up (one parameter at a time; rho does not enter the NLP)
 mnbv sweep olympic_rings --vary filter.q=0.1,0.36,1,3,10 --vary camera.pixel_sigma=0.288675134594813,1 \

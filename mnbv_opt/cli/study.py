@@ -20,7 +20,7 @@ def add_study_parser(sub) -> None:
                     "truths and starts for each planner in a run) into OUT/<scenario>/<planner>/, "
                     "then write OUT/leaderboard.md, .csv, .json (with paired Wilcoxon tests against the reference "
                     "planner), curves.json and the figures fig_bars.png and fig_error_time_<scenario>.png.")
-    p.add_argument("study", metavar="STUDY", help="a study .toml file, or the name of a bundled one (baselines)")
+    p.add_argument("study", metavar="STUDY", help="a study .toml file, or the name of a bundled one (baselines, true_objective, horizon_pilot)")
     p.add_argument("--out", default=None, metavar="DIR", help="output directory (default: results/<study name>)")
     add_study_options(p)
     p.set_defaults(func=cmd_study)
