@@ -14,13 +14,16 @@ from mnbv_opt.cli.simulate import add_study_options
 
 def add_study_parser(sub) -> None:
     """Add the ``study`` subcommand to an argparse subparsers object."""
+    from mnbv_opt.sim.comparison import bundled_studies
+
     p = sub.add_parser(
         "study", help="a planner comparison: planners x scenarios x runs from a study file, and a leaderboard",
         description="Run every planner of a study file on every scenario with common random numbers (the same "
                     "truths and starts for each planner in a run) into OUT/<scenario>/<planner>/, "
                     "then write OUT/leaderboard.md, .csv, .json (with paired Wilcoxon tests against the reference "
                     "planner), curves.json and the figures fig_bars.png and fig_error_time_<scenario>.png.")
-    p.add_argument("study", metavar="STUDY", help="a study .toml file, or the name of a bundled one (baselines, true_objective, horizon_pilot)")
+    p.add_argument("study", metavar="STUDY", help="a study .toml file, or the name of a bundled one "
+                   f"({', '.join(bundled_studies())})")
     p.add_argument("--out", default=None, metavar="DIR", help="output directory (default: results/<study name>)")
     add_study_options(p)
     p.set_defaults(func=cmd_study)

@@ -108,6 +108,11 @@ def folder_name(label: str) -> str:
     return UNSAFE_CHARS.sub("_", label.strip())
 
 
+def bundled_studies() -> list[str]:
+    """The names of the bundled study files (``problems/studies/*.toml``)."""
+    return sorted(q.stem for q in (problems_dir() / STUDIES_DIR).glob("*.toml"))
+
+
 def study_path(arg) -> Path:
     """A study file, or the name of a bundled one (``problems/studies/<name>.toml``)."""
     p = Path(arg)
@@ -117,8 +122,7 @@ def study_path(arg) -> Path:
         cand = problems_dir() / STUDIES_DIR / f"{arg}.toml"
         if cand.is_file():
             return cand
-    raise InputError(f"{arg}: no such study file (nor a bundled study: "
-                     f"{', '.join(sorted(q.stem for q in (problems_dir() / STUDIES_DIR).glob('*.toml')))})")
+    raise InputError(f"{arg}: no such study file (nor a bundled study: {', '.join(bundled_studies())})")
 
 
 def load_study_file(arg, runs: int | None = None, frames: int | None = None) -> StudySpec:
