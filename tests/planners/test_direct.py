@@ -172,3 +172,22 @@ def test_options_are_checked():
         PoseOptions(steps=0)
     o = PoseOptions.from_table(Table({"steps": 5, "objective": "mean", "terminal_weight": 2.0}, "[planner]"))
     assert (o.steps, o.objective, o.terminal_weight) == (5, "mean", 2.0)
+
+
+@pytest.mark.parametrize("criterion", ["det", "max_eig"])
+def test_the_other_criteria_plan_a_checked_pose_that_lowers_them(criterion, monkeypatch):
+    """det and max_eig (on the virtual machine: these graphs are not worth compiling in a test): a
+    pose that passes the check and lowers the worst target's criterion below the current pose's."""
+    monkeypatch.setenv("MNBV_COMPILE", "0")
+    frame = EASY[1]
+    pl = make_planner("direct", frame.camera, DirectOptions(criterion=criterion))
+    a = pl.plan(frame)
+    assert a.status == "converged", pl.last["tried"]
+    assert not check_pose(frame.camera, frame.position, frame.rotation, a.position, a.rotation,
+                          frame.positions[frame.keep], a.margin, frame.max_travel, frame.max_turn)
+    crit = pl.last["criteria"][:, 0]
+    prob = build_pose_nlp(frame.camera, frame.n, 1, "supremum", criterion, None, "fused")
+    p = pl.parameters(prob, frame, frame.keep, frame.margin)
+    x0 = np.zeros(prob.nx)
+    now = np.array(prob.criteria(x0, p)).ravel()
+    assert crit.max() < now.max()
