@@ -42,7 +42,7 @@ from pathlib import Path
 
 from mnbv_opt.bench.suite import _ratio, olympic_scenario, stats
 
-#: the planner study's rotation limit: angular speed = factor · camera speed / start radius (rad/s)
+#: the planner studies' rotation limit (their ``angular_speed_factor``, :func:`~mnbv_opt.sim.comparison.angular_speed_deg`)
 ANGULAR_SPEED_FACTOR = 2.0
 #: the horizons timed (quick: :data:`QUICK_STEPS`)
 STEPS = (5, 10, 20)
@@ -59,9 +59,10 @@ FRAMES = (61, 9)
 
 def pose_scenario():
     """The Olympic scenario with the study's rotation limit (:data:`ANGULAR_SPEED_FACTOR`)."""
+    from mnbv_opt.sim.comparison import angular_speed_deg
+
     scn = olympic_scenario()
-    omega = ANGULAR_SPEED_FACTOR * scn.camera_speed / scn.start_radius  # rad/s
-    return replace(scn, camera_angular_speed=math.degrees(omega))  # the scenario keeps deg/s
+    return replace(scn, camera_angular_speed=angular_speed_deg(scn, ANGULAR_SPEED_FACTOR))
 
 
 def record_frames(scn, frames: int, objective: str = "supremum", run: int = 0) -> list:

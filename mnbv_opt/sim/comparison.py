@@ -216,6 +216,12 @@ def _flatten(d: dict, prefix: str = "") -> list:
     return out
 
 
+def angular_speed_deg(scn: Scenario, factor: float) -> float:
+    """The angular speed (deg/s) of the study rule ``angular_speed_factor``: ``factor · v / d`` rad/s,
+    v the camera speed and d the start sphere's radius."""
+    return math.degrees(factor * scn.camera_speed / scn.start_radius)
+
+
 def entry_scenario(spec: StudySpec, entry: ScenarioEntry) -> Scenario:
     """The scenario of a study entry: its file with the entry's overrides and, with the study's
     ``angular_speed_factor``, ``camera.angular_speed = degrees(factor · speed / start radius)``."""
@@ -224,7 +230,7 @@ def entry_scenario(spec: StudySpec, entry: ScenarioEntry) -> Scenario:
         raise InputError(f"{portable_source(scn.source)}: the scenario sets camera.angular_speed and the study gives "
                          "angular_speed_factor; give one of them")
     if spec.angular_speed_factor is not None:
-        omega = math.degrees(spec.angular_speed_factor * scn.camera_speed / scn.start_radius)
+        omega = angular_speed_deg(scn, spec.angular_speed_factor)
         scn = load_scenario(entry.source, entry.overrides + (("camera.angular_speed", omega),))
     return scn
 
