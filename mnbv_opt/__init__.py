@@ -24,7 +24,18 @@ from mnbv_opt.model.camera import StereoCamera, paper_camera
 from mnbv_opt.model.filter import MotionModel, TargetFilters, fused_covariance, initialize, predict, update
 from mnbv_opt.model.objectives import ObjectivePrior, centroid, objective_prior, supremum
 from mnbv_opt.model.relative import NBVResult, h_gradient_analytic, next_best_view, potential, potential_gradient
-from mnbv_opt.planners import PLANNERS, Frame, MNBVOptions, MNBVPlanner, Plan, Planner, make_planner, register
+from mnbv_opt.planners import (
+    PLANNERS,
+    DirectOptions,
+    Frame,
+    MNBVOptions,
+    MNBVPlanner,
+    Plan,
+    Planner,
+    PoseOptions,
+    make_planner,
+    register,
+)
 from mnbv_opt.realize.flow import realize_flow
 from mnbv_opt.realize.nlp import realize_nlp
 from mnbv_opt.realize.options import FlowOptions, NLPOptions
@@ -47,7 +58,8 @@ __all__ = [
     "ObjectivePrior", "centroid", "supremum", "objective_prior",
     "NBVResult", "next_best_view", "potential", "potential_gradient", "h_gradient_analytic",
     "RealizationSpec", "Realization", "evaluate", "FlowOptions", "NLPOptions", "realize_flow", "realize_nlp",
-    "Planner", "Frame", "Plan", "PLANNERS", "register", "make_planner", "MNBVPlanner", "MNBVOptions",
+    "Planner", "Frame", "Plan", "PLANNERS", "register", "make_planner", "MNBVPlanner", "MNBVOptions", "DirectOptions",
+    "PoseOptions",
     "Problem", "bundled_problems", "random_problem", "SolveResult", "solve", "run_realization", "DirectResult",
     "solve_direct",
     "Scenario", "load_scenario", "bundled_scenario", "simulate_run", "RunResult", "run_study", "simulate",
