@@ -22,12 +22,12 @@ position (``H Φ^{j-1} ẑ``) inside the signed field of view (14) with the marg
 :data:`MARGIN_PAD`, so that the solver's tolerance never leaves a target short of m); a lost
 target's rows get the bounds ±inf.
 
-Why these coordinates (measured, docs/planners.md): a rotation as nine matrix entries needs six
+Why these coordinates (docs/planners.md): a rotation as nine matrix entries needs six
 equality constraints and turns a rotation limit into a trace row; exponential coordinates about the
 previous frame's rotation have six unconstrained variables per frame, the rotation is exact by
 construction (Rodrigues' formula, orthonormal to rounding), and the rotation limit is the ball
-``‖v‖ <= 1``. Scaling u and v by the limits puts every variable in [-1, 1]: Ipopt took 13 iterations
-per warm frame with the unscaled (r, w), 11 scaled, 5 with the previous step as the warm start.
+``‖v‖ <= 1``. Scaling u and v by the limits puts every variable in [-1, 1]; the warm start is the
+previous frame's step (the camera keeps moving).
 
 The solver: CasADi's ``sqpmethod`` with the dense active-set QP solver DAQP and the exact Hessian
 (its negative eigenvalues clipped, ``convexify_strategy = eigen-clip``), its oracle compiled to C and
