@@ -98,13 +98,18 @@ display(Markdown("Posterior trace after the next image pair (cm²):\n\n" + "\n".
 
 # %%
 fig, ax = plt.subplots(figsize=(6.4, 3.2))
-width = 0.8 / len(traces)
-for j, (label, t) in enumerate(traces.items()):
-    ax.bar(np.arange(frame.n) + (j - 1) * width, t, width, label=label)
+now = traces["current pose"]
+colors = {"paper (NLP)": "tab:purple", "direct": "tab:red"}  # as in the study's figures
+for j, label in enumerate(colors):
+    change = 100 * (traces[label] / now - 1)
+    ax.bar(np.arange(frame.n) + (j - 0.5) * 0.38, change, 0.38, label=label, color=colors[label])
+worst = int(np.argmax(now))
+ax.axvline(worst, color="0.5", lw=0.8, ls=":", label=f"worst target now ({worst})")
+ax.axhline(0, color="k", lw=0.8)
 ax.set_xlabel("target")
-ax.set_ylabel("posterior trace (cm²)")
-ax.set_title("Every target after the next image pair, one frame of the Olympic scenario")
-ax.legend(frameon=False)
+ax.set_ylabel("posterior trace vs current pose (%)")
+ax.set_title("After the next image pair, one frame of the Olympic scenario")
+ax.legend(frameon=False, fontsize=8)
 fig.tight_layout()
 display(fig)
 plt.close(fig)
