@@ -223,10 +223,10 @@ def _build(camera, n, steps, objective, criterion, model, form) -> PoseNLP:
     Z = ca.SX.sym("Z", d, n)
     Uv = ca.SX.sym("U", d * d, n)
     kappa = ca.SX.sym("kappa", n)
-    if objective == "centroid":
-        Zo, Uvo, extra = ca.SX.sym("Zo", d, 1), ca.SX.sym("Uo", d * d, 1), []
+    if objective == "centroid":  # one virtual target (mean state, mean covariance of the kept targets)
+        Zo, Uvo = ca.SX.sym("Zo", d, 1), ca.SX.sym("Uo", d * d, 1)
         extra = [Zo, Uvo]
-    else:
+    else:  # the targets themselves
         Zo, Uvo, extra = Z, Uv, []
     r0, R0 = ca.SX.sym("r0", 3), ca.SX.sym("R0", 3, 3)
     m, s, L, T, cN = (ca.SX.sym(k) for k in ("m", "s", "L", "T", "cN"))
