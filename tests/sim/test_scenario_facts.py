@@ -44,7 +44,9 @@ def test_worst_start_slack_is_the_minimum_over_sampled_starts(name):
     f = sf.start_facts(s)
     X0 = s.truth(1)[0]
     assert np.linalg.norm(f["where"] - s.start_center) == pytest.approx(s.start_radius, rel=1e-12)
-    assert start_view(s, f["where"], X0)[1] == f["worst"]
+    # (to rounding: the search evaluates the slack in batches, whose BLAS kernels round differently on
+    # different CPUs than the single evaluation here)
+    assert start_view(s, f["where"], X0)[1] == pytest.approx(f["worst"], rel=1e-12, abs=1e-15)
     rng = np.random.default_rng(np.random.SeedSequence(7, spawn_key=(NAMES.index(name),)))
     v = np.array([sf.start_slack(s, u, X0=X0) for u in rng.normal(size=(300, 3))])
     assert v.min() >= f["worst"] - 1e-9
