@@ -282,8 +282,9 @@ def solve_direct(problem: Problem, result: SolveResult | None = None, options=No
     The frame is :func:`instance_frame` (the direct planner's "fused" form reads only the predicted
     positions and position covariances); the options default to the supremum of the problem's
     criterion (:class:`~mnbv_opt.planners.direct.DirectOptions`). The pose moves at most the
-    problem's step budget ``max_travel``, without a rotation limit, and keeps every target in view
-    with the problem's margin.
+    problem's step budget ``max_travel`` and turns at most the problem's ``[planner.nlp] max_turn``
+    (none if not given), and keeps every target that is in view at the start inside it with the problem's
+    margin.
 
     The first solve for a number of targets compiles the NLP's C code (about 20 s, cached on disk
     under ``MNBV_CACHE_DIR``); later solves take milliseconds. A failure of the direct planner (an

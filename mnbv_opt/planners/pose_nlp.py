@@ -257,12 +257,13 @@ def _build(camera, n, steps, objective, criterion, model, form) -> PoseNLP:
     g, f = [], 0
     wsum = ca.fmax(ca.sum1(kappa), 1.0)
     for j, (r, R, u, v) in enumerate(poses):
+        # a lost target's terms are exactly 0 (if_else, not κ · h: a NaN of its h would poison the NLP)
         if epi:
             t = x[6 * steps + j]
-            g += [s * kappa[i] * crit[i][j] - t for i in range(n_obj)]
+            g += [s * ca.if_else(kappa[i] > 0, crit[i][j], 0) - t for i in range(n_obj)]
             f += weights[j] * t
         elif objective == "mean":
-            f += weights[j] * s * sum(kappa[i] * crit[i][j] for i in range(n)) / wsum
+            f += weights[j] * s * sum(ca.if_else(kappa[i] > 0, crit[i][j], 0) for i in range(n)) / wsum
         else:
             f += weights[j] * s * crit[0][j]
         g += [sx_fov_linear(camera, ca.mtimes(R.T, fov_pos[i][j] - r)) - m - MARGIN_PAD for i in range(n)]
@@ -313,9 +314,10 @@ def check_pose(camera: StereoCamera, r0, R0, r, R, X: np.ndarray, margin: float,
     if not moved <= max_travel * (1 + LIMIT_RTOL):
         problems.append(f"moved {moved:.6g} m > the travel limit {max_travel:.6g} m")
     if max_turn < math.pi:
-        c = (float(np.trace(np.asarray(R0).T @ R)) - 1.0) / 2.0
-        turned = math.acos(min(1.0, max(-1.0, c)))
-        if not turned <= max_turn * (1 + LIMIT_RTOL) + 1e-12:
+        # the angle from ‖R - R0‖_F = 2√2 sin(θ/2): accurate for small angles, where acos of the
+        # trace loses half the digits
+        turned = 2.0 * math.asin(min(1.0, float(np.linalg.norm(np.asarray(R) - R0)) / (2.0 * math.sqrt(2.0))))
+        if not turned <= max_turn * (1 + LIMIT_RTOL) + 1e-15:
             problems.append(f"turned {turned:.6g} rad > the rotation limit {max_turn:.6g} rad")
     if len(X):
         s = float(fov_slack_min(camera, (X - r) @ R).min())

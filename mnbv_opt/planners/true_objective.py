@@ -174,7 +174,10 @@ class PosePlanner(Planner):
         """One solve; a dict with ``ok``, the poses, ``x``, ``lam_g``, ``iterations``, ``status``,
         ``problems``, ``criteria`` (objective targets × frames, at the solution)."""
         prob = self.problem(frame)
-        B = prob.solver(solver)
+        try:
+            B = prob.solver(solver)
+        except (RuntimeError, OSError) as exc:  # e.g. a QP plugin missing from this CasADi build
+            return {"ok": False, "status": f"Exception: {exc}".splitlines()[0], "iterations": 0, "problems": []}
         ins = B.ins
         p = self.parameters(prob, frame, keep, margin)
         ins["p"][:] = p
@@ -235,7 +238,7 @@ class PosePlanner(Planner):
         r1, R1 = res["poses"][0]
         x = res["x"]
         end = "view_reached"
-        if frame.max_turn < math.pi and np.linalg.norm(x[3:6]) >= ACTIVE:
+        if 0 < frame.max_turn < math.pi and np.linalg.norm(x[3:6]) >= ACTIVE:
             end = "turn_limit"
         elif np.linalg.norm(x[:3]) >= ACTIVE:
             end = "travel_limit"

@@ -191,3 +191,20 @@ def test_the_other_criteria_plan_a_checked_pose_that_lowers_them(criterion, monk
     x0 = np.zeros(prob.nx)
     now = np.array(prob.criteria(x0, p)).ravel()
     assert crit.max() < now.max()
+
+
+@pytest.mark.parametrize("theta", [1e-2, 1e-4, 1e-6])
+def test_check_pose_accepts_a_turn_exactly_at_a_small_limit(theta):
+    """A rotation of exactly the limit passes however small the limit (the angle is taken from
+    ‖R - R0‖_F, not from acos of the trace, which loses half the digits near 0)."""
+    frame = EASY[0]
+    rng = np.random.default_rng(3)
+    refused = 0
+    for _ in range(200):
+        v = rng.normal(size=3)
+        R = frame.rotation @ exp_so3(theta * v / np.linalg.norm(v))
+        refused += bool(check_pose(frame.camera, frame.position, frame.rotation, frame.position, R, frame.positions,
+                                   0.0, 0.03, theta))
+    assert refused == 0
+    assert check_pose(frame.camera, frame.position, frame.rotation, frame.position,
+                      frame.rotation @ exp_so3([0.0, 0.0, 1.001 * theta]), frame.positions, 0.0, 0.03, theta)
