@@ -46,6 +46,7 @@ from mnbv_opt.io.tomlfile import bundled_dir
 from mnbv_opt.planners import DirectOptions, MNBVOptions, make_planner
 from mnbv_opt.sim.leaderboard import load_leaderboard, to_markdown
 from mnbv_opt.sim.report import comparison_table
+from mnbv_opt.twostage import posterior_criteria
 from mnbv_opt.viz.comparison import fig_bars, fig_error_time
 
 ROOT = bundled_dir().parent          # the repository (problems/ lives there)
@@ -55,7 +56,8 @@ ROOT = bundled_dir().parent          # the repository (problems/ lives there)
 # A frame of the Olympic scenario as the hybrid loop builds it (the filters after a first
 # observation, predicted a frame ahead), with a rotation limit of 2.5° per frame. The paper's
 # planner (NLP realization) and the direct planner each return a pose within the same limits; the
-# posterior trace of every target is then evaluated at both poses with Lemma 2.1 in numpy.
+# posterior trace of every target is then evaluated at both poses with Lemma 2.1 in numpy
+# (`posterior_criteria`).
 
 # %%
 from mnbv_opt.model.filter import initialize, predict
@@ -76,21 +78,12 @@ frame = Frame(k=0, camera=cam, position=r0, rotation=R0, predicted=pred, motion=
               keep=slack > 0, all_in_view=bool((slack > 0).all()), max_turn=math.radians(2.5))
 
 
-def posterior_traces(r, R):
-    """tr(A - A (A + S)⁻¹ A) of every target seen from (r, R), S = R σ² J Jᵀ Rᵀ (numpy)."""
-    out = []
-    for x, A in zip(frame.positions, frame.covariances, strict=True):
-        J = cam.jacobian(cam.project(R.T @ (x - r)))
-        Sw = R @ (cam.pixel_sigma**2 * J @ J.T) @ R.T
-        out.append(np.trace(A - A @ np.linalg.solve(A + Sw, A)))
-    return np.array(out)
-
-
 plans = {"current pose": (r0, R0),
          "paper (NLP)": make_planner("mnbv", cam, MNBVOptions(realization="nlp")).plan(frame),
          "direct": make_planner("direct", cam, DirectOptions()).plan(frame)}
 plans = {k: (v if isinstance(v, tuple) else (v.position, v.rotation)) for k, v in plans.items()}
-traces = {k: posterior_traces(r, R) * 1e4 for k, (r, R) in plans.items()}  # cm²
+# tr(A - A (A + S)⁻¹ A) of every target at each pose, S = R σ² J Jᵀ Rᵀ, in numpy (not the optimizers' values)
+traces = {k: posterior_criteria(cam, frame.positions, frame.covariances, r, R)[0] * 1e4 for k, (r, R) in plans.items()}
 rows = ["| target | " + " | ".join(traces) + " |", "|---" * (len(traces) + 1) + "|"]
 rows += [f"| {i} | " + " | ".join(f"{t[i]:.4f}" for t in traces.values()) + " |" for i in range(frame.n)]
 rows += ["| **worst** | " + " | ".join(f"**{t.max():.4f}**" for t in traces.values()) + " |"]

@@ -16,6 +16,7 @@ from mnbv_opt.io.tomlfile import Table
 from mnbv_opt.planners import DirectOptions, MNBVOptions, PoseOptions, make_planner
 from mnbv_opt.planners.pose_nlp import build_pose_nlp, check_pose
 from mnbv_opt.planners.true_objective import PosePlanner
+from mnbv_opt.twostage import posterior_criteria
 from tests.conftest import planner_frames
 
 SCN, FRAMES = planner_frames()
@@ -26,15 +27,12 @@ EASY = [dataclasses.replace(f, max_turn=TURN) for f in FRAMES[:4]]
 
 def _numpy_sup_trace(cam, frame, r, R):
     """max over the kept targets of tr(A - A (A + S)⁻¹ A), S = R σ² J Jᵀ Rᵀ at the target's relative
-    position from (r, R): the direct planner's supremum objective in numpy."""
-    out = []
-    for i in np.flatnonzero(frame.keep):
-        x, A = frame.positions[i], frame.covariances[i]
-        p = R.T @ (x - r)
-        J = cam.jacobian(cam.project(p))
-        S = R @ (cam.pixel_sigma**2 * J @ J.T) @ R.T
-        out.append(np.trace(A - A @ np.linalg.solve(A + S, A)))
-    return max(out)
+    position from (r, R) (numpy, :func:`~mnbv_opt.twostage.posterior_criteria`): the direct planner's
+    supremum objective, independent of its NLP."""
+    k = frame.keep
+    values, seen = posterior_criteria(cam, frame.positions[k], frame.covariances[k], r, R)
+    assert seen.all()
+    return float(values.max())
 
 
 # ------------------------------------------------------------------------ derivatives
