@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from mnbv_opt.errors import InputError
@@ -108,6 +110,18 @@ def as_count(v, name: str) -> int:
     if isinstance(v, bool) or not isinstance(v, int) or v < 1:
         raise InputError(f"{name} must be a whole number >= 1, got {v!r}")
     return v
+
+
+def as_positive(v, name: str) -> float:
+    """``v`` as a finite float > 0; an :class:`InputError` naming ``name`` otherwise (not a number, or
+    not positive)."""
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be a number, got {v!r}") from None
+    if not (math.isfinite(f) and f > 0):
+        raise InputError(f"{name} must be positive, got {f}")
+    return f
 
 
 def covariance_floor(scene_size: float) -> float:

@@ -54,6 +54,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from mnbv_opt.checks import as_positive
 from mnbv_opt.errors import InputError, SolverError
 from mnbv_opt.geometry import fov_slack_min
 from mnbv_opt.model.objectives import OBJECTIVES, objective_prior
@@ -133,14 +134,7 @@ class MNBVOptions:
             raise InputError(f"unknown belief {self.belief!r}; expected one of {', '.join(BELIEFS)}")
         object.__setattr__(self, "realization", realization_name(self.realization))
         for k in ("rho", "gain", "nbv_tol"):
-            v = getattr(self, k)
-            try:
-                v = float(v)
-            except (TypeError, ValueError):
-                raise InputError(f"{k} must be a number, got {v!r}") from None
-            if not (math.isfinite(v) and v > 0):
-                raise InputError(f"{k} must be positive, got {v}")
-            object.__setattr__(self, k, v)
+            object.__setattr__(self, k, as_positive(getattr(self, k), k))
         if not isinstance(self.flow, FlowOptions) or not isinstance(self.nlp, NLPOptions):
             raise InputError("flow and nlp must be FlowOptions and NLPOptions")
 

@@ -31,6 +31,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from mnbv_opt.checks import as_count, as_positive
 from mnbv_opt.errors import InputError
 from mnbv_opt.model.symbolic import CRITERIA
 from mnbv_opt.planners.base import Frame, Plan, Planner
@@ -84,16 +85,8 @@ class PoseOptions:
             raise InputError(f"unknown criterion {self.criterion!r}; expected one of {', '.join(CRITERIA)}")
         if self.solver not in SOLVERS:
             raise InputError(f"unknown solver {self.solver!r}; expected one of {', '.join(SOLVERS)}")
-        from mnbv_opt.checks import as_count
-
         object.__setattr__(self, "steps", as_count(self.steps, "steps"))
-        try:
-            w = float(self.terminal_weight)
-        except (TypeError, ValueError):
-            raise InputError(f"terminal_weight must be a number, got {self.terminal_weight!r}") from None
-        if not (math.isfinite(w) and w > 0):
-            raise InputError(f"terminal_weight must be positive, got {w}")
-        object.__setattr__(self, "terminal_weight", w)
+        object.__setattr__(self, "terminal_weight", as_positive(self.terminal_weight, "terminal_weight"))
 
     @classmethod
     def from_table(cls, t, base=None):
