@@ -157,18 +157,19 @@ def _claims(summary: dict) -> list[str]:
     return ["  " + line for line in paper_verdicts(summary)]
 
 
-def _with_cli_planner(args, resolve_scenario, with_planner):
+def _with_cli_planner(args):
     """The scenario of ``args`` with ``--set`` applied; with ``--planner`` another kind than the
     file's, the ``planner.*`` overrides are that planner's keys (``--planner horizon --set
     planner.steps=5``), the rest apply to the file."""
     from mnbv_opt.io.tomlfile import apply_overrides, normalize_overrides
+    from mnbv_opt.sim.scenarios import resolve_scenario, with_planner
 
-    pairs = normalize_overrides(args.overrides)
     if args.planner is None:
         return resolve_scenario(args.scenario, args.overrides)
+    pairs = normalize_overrides(args.overrides)
     mine = [(k, v) for k, v in pairs if k.startswith("planner.")]
     scn = resolve_scenario(args.scenario, [(k, v) for k, v in pairs if not k.startswith("planner.")])
-    if args.planner == scn.planner:
+    if args.planner == scn.planner:  # the file's own kind: its planner.* keys are the file's
         return resolve_scenario(args.scenario, args.overrides)
     table = apply_overrides({}, [(k[len("planner."):], v) for k, v in mine])
     where = f"--planner {args.planner}" + (f" --set {', '.join(k for k, _ in mine)}" if mine else "")
@@ -176,9 +177,9 @@ def _with_cli_planner(args, resolve_scenario, with_planner):
 
 
 def cmd_simulate(args) -> int:
-    from mnbv_opt.sim.scenarios import format_overrides, resolve_scenario, with_planner
+    from mnbv_opt.sim.scenarios import format_overrides
 
-    scn = _with_cli_planner(args, resolve_scenario, with_planner)
+    scn = _with_cli_planner(args)
     objectives = None if args.objective == "both" else (args.objective,)
     out = Path(args.out) if args.out else Path("results") / scn.name
     summary = _run(scn, objectives, args, out, realization=args.realization, seed=args.seed)
