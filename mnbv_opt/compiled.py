@@ -178,7 +178,7 @@ def _compile_notice(name: str, directory: Path) -> None:
               f"cached in {directory}", file=sys.stderr)
 
 
-def source_and_key(F: ca.Function) -> tuple[bytes, str]:
+def source_and_key(F: ca.Function, flags: tuple | None = None) -> tuple[bytes, str]:
     """The C code :func:`compiled` builds for ``F`` and its cache key (the library is
     ``<name>_<key>.so`` in :func:`cache_dir`): the hash of the code, the compiler, the flags and,
     with ``-march=native``, the CPU."""
@@ -189,22 +189,25 @@ def source_and_key(F: ca.Function) -> tuple[bytes, str]:
         cg.add(F)
         cg.generate(tmp + os.sep)
         code = _inline_minmax(cfile.read_bytes())
-    flags = compile_flags()
+    flags = compile_flags() if flags is None else tuple(flags)
     native = any(f.startswith(("-march=native", "-mcpu=native", "-mtune=native")) for f in flags)
     salt = _compiler().encode() + " ".join(flags).encode() + (_cpu_signature() if native else b"")
     return code, hashlib.sha256(code + salt).hexdigest()[:20]
 
 
-def compiled(F: ca.Function) -> ca.Function:
-    """Return a natively compiled equivalent of ``F`` (same name, inputs, outputs), or ``F`` itself."""
+def compiled(F: ca.Function, flags: tuple | None = None, max_bytes: int | None = None) -> ca.Function:
+    """Return a natively compiled equivalent of ``F`` (same name, inputs, outputs), or ``F`` itself;
+    ``flags``: the C flags (default :func:`compile_flags`; long straight-line kernels compile much
+    faster with :data:`NLP_CFLAGS`); ``max_bytes``: the largest C code compiled (default
+    :data:`MAX_CODE_BYTES`)."""
     if not compile_enabled():
         return F
     name = F.name()
-    code, key = source_and_key(F)
+    code, key = source_and_key(F, flags)
     with _LOCK:
         if key in _MEMO:
             return _MEMO[key]
-        lib = _library(name, code, key)
+        lib = _library(name, code, key, flags, max_bytes)
         if lib is None:
             return F
         try:
@@ -216,7 +219,7 @@ def compiled(F: ca.Function) -> ca.Function:
         return G
 
 
-def _library(name: str, code: bytes, key: str, flags: tuple | None = None) -> Path | None:
+def _library(name: str, code: bytes, key: str, flags: tuple | None = None, max_bytes: int | None = None) -> Path | None:
     """The cached shared library ``<name>_<key>.so`` of C ``code``, compiled on first use with
     ``flags`` (default :func:`compile_flags`); None when it cannot be had (too large, the compiler
     failed now or in an earlier process). Call with ``_LOCK``."""
@@ -234,7 +237,7 @@ def _library(name: str, code: bytes, key: str, flags: tuple | None = None) -> Pa
         _FAILED.add(key)
         return None
     if not lib.exists():
-        if len(code) > MAX_CODE_BYTES:  # gcc's time and memory grow fast with huge functions
+        if len(code) > (MAX_CODE_BYTES if max_bytes is None else max_bytes):  # gcc's time and memory grow fast
             _FAILED.add(key)
             return None
         _compile_notice(name, directory)

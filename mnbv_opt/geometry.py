@@ -98,6 +98,35 @@ def log_so3(R) -> np.ndarray:
     return Rotation.from_matrix(np.asarray(R, float)).as_rotvec()
 
 
+def log_so3_small(R) -> np.ndarray:
+    """:func:`log_so3` in closed form for rotations by less than 3 rad (the per-frame steps of the
+    planners; about 50 times faster than the quaternion route): ``w = θ / (2 sin θ) vee(R - Rᵀ)`` with
+    ``θ = atan2(|vee(R - Rᵀ)| / 2, (tr R - 1) / 2)``, its series below 1e-6 rad; larger angles go to
+    :func:`log_so3`."""
+    R = np.asarray(R, float)
+    v = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    s = math.sqrt(float(v @ v))
+    c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
+    th = math.atan2(s, c)
+    if th > 3.0:
+        return log_so3(R)
+    return v * (th / s if th > 1e-6 else 1.0 + th * th / 6.0)
+
+
+def exp_so3_many(W) -> np.ndarray:
+    """:func:`exp_so3` of many rotation vectors W (m, 3) at once: (m, 3, 3)."""
+    W = np.asarray(W, float)
+    th2 = np.einsum("ij,ij->i", W, W)
+    small = th2 < 1e-8
+    th = np.sqrt(np.where(small, 1.0, th2))
+    a = np.where(small, 1 - th2 / 6 + th2**2 / 120, np.sin(th) / th)
+    c = np.where(small, 0.5 - th2 / 24 + th2**2 / 720, (1 - np.cos(th)) / np.where(small, 1.0, th2))
+    K = np.zeros((len(W), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -W[:, 2], W[:, 1], -W[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = W[:, 2], -W[:, 1], W[:, 0]
+    return np.eye(3) + a[:, None, None] * K + c[:, None, None] * (K @ K)
+
+
 def rotation_angle(R0, R1) -> float:
     """The angle (rad) of the rotation ``R0ᵀ R1`` between two orientations."""
     c = (float(np.trace(np.asarray(R0, float).T @ np.asarray(R1, float))) - 1.0) / 2.0
@@ -178,6 +207,6 @@ def fibonacci_sphere(n: int) -> np.ndarray:
 
 __all__ = [
     "fov_bounds", "fov_affine", "fov_signed", "fov_phi", "fov_slacks", "fov_slack_min",
-    "skew", "vee", "exp_so3", "log_so3", "rotation_angle", "look_at_rotation", "UP_PARALLEL_DEG",
+    "skew", "vee", "exp_so3", "exp_so3_many", "log_so3", "log_so3_small", "rotation_angle", "look_at_rotation", "UP_PARALLEL_DEG",
     "fibonacci_sphere",
 ]

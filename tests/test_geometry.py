@@ -105,3 +105,15 @@ def test_limit_rotation_moves_along_the_geodesic_by_the_limit():
         assert np.abs(R.T @ R - np.eye(3)).max() < 1e-12 and np.linalg.det(R) == pytest.approx(1.0, abs=1e-12)
         assert limit_rotation(R0, R1, np.inf) is R1 or np.array_equal(limit_rotation(R0, R1, np.inf), R1)
         np.testing.assert_array_equal(limit_rotation(R0, R1, 4.0), R1)  # within the limit: unchanged
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-9, 1e-7, 1e-5, 1e-2, 1.0, 2.9, 3.1])
+def test_fast_log_and_batched_exp_agree_with_the_reference(rng, angle):
+    """``log_so3_small`` (closed form, its series below 1e-6 rad, the quaternion route above 3 rad)
+    and ``exp_so3_many`` against ``log_so3`` / ``exp_so3``, at angles from 0 to near π."""
+    W = rng.normal(size=(20, 3))
+    W *= angle / np.linalg.norm(W, axis=1)[:, None]
+    E = g.exp_so3_many(W)
+    for w, Ew in zip(W, E, strict=True):
+        np.testing.assert_allclose(Ew, g.exp_so3(w), atol=2e-16 * 8)
+        np.testing.assert_allclose(g.log_so3_small(Ew), g.log_so3(Ew), atol=1e-15 + 1e-14 * angle)

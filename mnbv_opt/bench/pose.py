@@ -17,6 +17,10 @@ many).
 Fallbacks: a frame counts when the planner needed more than one solve (``planner.last["tried"]`` has
 one entry per solve attempt: SQP warm, SQP cold, Ipopt warm, Ipopt cold, then the shrunk margin).
 
+Closed loop: the horizon planner then flies one run of the same scenario itself
+(:func:`closed_loop`, :data:`CLOSED_FRAMES` frames), each plan executed, so that its warm start is its
+own plan shifted; the table gives its time per frame, SQP iterations and the frames that ended at the
+iteration budget.
 Build and compile: ``direct`` and ``horizon`` N = 10, each in a fresh interpreter with an empty
 ``MNBV_CACHE_DIR`` (the first plan of the recorded first frame: the NLP's graph, its compiled oracle,
 one solve; then the fallback solver's build if the first plan did not need it), and again in a second
@@ -40,6 +44,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
 from mnbv_opt.bench.suite import _ratio, olympic_scenario, stats
 
 #: the planner studies' rotation limit (their ``angular_speed_factor``, :func:`~mnbv_opt.sim.comparison.angular_speed_deg`)
@@ -55,6 +61,8 @@ BUILD_LABELS = ("direct", f"horizon_{BUILD_STEPS}")
 BUDGET_S = (60.0, 10.0)
 #: the recorded frames (quick: the second); the first is the warm-up
 FRAMES = (61, 9)
+#: the frames of the horizon's closed-loop run (quick: the second)
+CLOSED_FRAMES = (61, 5)
 
 
 def pose_scenario():
@@ -120,7 +128,8 @@ def _warm_up(kind, camera, options, frame):
     pl.plan(frame)
     t1 = time.perf_counter()
     extra = 0.0
-    if "solver" in getattr(options, "__dataclass_fields__", {}) and "ipopt" not in _solvers_tried(pl):
+    order = pl.solver_order() if hasattr(pl, "solver_order") else []
+    if "ipopt" in order and "ipopt" not in _solvers_tried(pl):
         make_planner(kind, camera, replace(options, solver="ipopt")).plan(frame)
         extra = time.perf_counter() - t1
     return pl, t1 - t0, extra
@@ -130,7 +139,7 @@ def time_planner(kind, options, frames, budget_s: float) -> dict:
     """One planner on ``frames`` in order: the first untimed (:func:`_warm_up`), then one timed call per
     frame, the garbage collector paused, until ``budget_s`` of timed calls is used."""
     pl, first_s, fallback_build_s = _warm_up(kind, frames[0].camera, options, frames[0])
-    ts, statuses, fallbacks, solves = [], {}, 0, 0
+    ts, statuses, fallbacks, solves, spent = [], {}, 0, 0, 0
     clock = time.perf_counter
     prev = getattr(pl, "last", None)
     enabled = gc.isenabled()
@@ -145,6 +154,7 @@ def time_planner(kind, options, frames, budget_s: float) -> dict:
             if last is not prev and last is not None and "tried" in last:  # a solve happened this frame
                 solves += 1
                 fallbacks += len(last["tried"]) > 1
+                spent += last.get("status") == "Iteration_Budget_Spent"
             prev = last
             if sum(ts) > budget_s:
                 break
@@ -155,7 +165,44 @@ def time_planner(kind, options, frames, budget_s: float) -> dict:
     return {"time": stats(ts), "frames_timed": len(ts), "frames_recorded": len(frames) - 1,
             "first_plan_s": first_s, "fallback_build_s": fallback_build_s, "statuses": statuses,
             "fallback_frames": fallbacks if has_tried else None, "solved_frames": solves if has_tried else None,
+            "budget_frames": spent if has_tried else None,
             "budget_s": budget_s}
+
+
+def closed_loop(scn, steps: int, frames: int, objective: str = "supremum", run: int = 0) -> dict:
+    """The horizon planner with N = ``steps`` flying one run of ``scn`` itself (``frames`` frames,
+    :func:`~mnbv_opt.sim.loop.simulate_run`), each plan timed (the first excluded): its warm start is
+    then its own executed plan, shifted."""
+    from mnbv_opt.planners import PoseOptions
+    from mnbv_opt.planners.horizon import HorizonPlanner
+    from mnbv_opt.sim.loop import simulate_run
+
+    times, its, spent, fallbacks = [], [], 0, 0
+
+    class Timed(HorizonPlanner):
+        name = "timed-horizon"
+
+        def plan(self, frame):
+            nonlocal spent, fallbacks
+            t0 = time.perf_counter()
+            p = super().plan(frame)
+            times.append(time.perf_counter() - t0)
+            last = self.last or {}
+            its.append(int(last.get("iterations", 0)))
+            spent += last.get("status") == "Iteration_Budget_Spent"
+            fallbacks += len(last.get("tried", ())) > 1
+            return p
+
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        simulate_run(scn, objective, run, frames=frames, planner=(Timed, PoseOptions(objective=objective, steps=steps)))
+    finally:
+        if enabled:
+            gc.enable()
+    return {"planner": f"horizon, N = {steps}", "time": stats(times[1:]), "frames": len(times) - 1,  # (plans timed)
+            "iterations_median": float(np.median(its[1:])) if len(its) > 1 else float("nan"),
+            "budget_frames": spent, "fallback_frames": fallbacks}
 
 
 # ------------------------------------------------------------------------------ build, fresh
@@ -203,7 +250,7 @@ def bench_build(frame, specs: dict, labels=BUILD_LABELS) -> dict:
             spec_file = tmp / "spec.pkl"
             spec_file.write_bytes(pickle.dumps({"kind": kind, "options": options, "frame": frame}))
             fresh = _child_run(spec_file, cache)
-            libs = sorted(p.name for p in cache.glob("pose_nlp*.so"))
+            libs = sorted(p.name for p in cache.glob("*.so") if p.name.startswith(("pose_nlp", "horizon_")))
             cached = _child_run(spec_file, cache)
         out[label] = {"planner": desc, **fresh, "cached_s": cached.get("total_s"),
                       "oracles_compiled": len(libs), "libraries": libs}
@@ -236,6 +283,11 @@ def bench_pose_planners(quick: bool = False, frames: int | None = None, steps=No
     for d in P.values():
         d["ratio_vs_nlp"] = _ratio(d["time"], P["mnbv_nlp"]["time"])
         d["ratio_vs_flow"] = _ratio(d["time"], P["mnbv_flow"]["time"])
+    out["closed_loop"] = {}
+    for n in steps:
+        t = time.perf_counter()
+        out["closed_loop"][f"horizon_{n}"] = closed_loop(scn, n, CLOSED_FRAMES[quick], objective="supremum")
+        _say(progress, f"  horizon N = {n}, closed loop: {time.perf_counter() - t:.1f} s")
     if build:
         out["build"] = bench_build(recorded[0], planner_specs(scn, (BUILD_STEPS,)))
         for d in out["build"].values():
@@ -274,6 +326,8 @@ def format_pose(res: dict) -> list[str]:
     for d in res["planners"].values():
         t = d["time"]
         fb = "-" if d["fallback_frames"] is None else f"{d['fallback_frames']}/{d['solved_frames']}"
+        if d.get("budget_frames"):
+            fb += f" ({d['budget_frames']} at the budget)"
         st = ", ".join(f"{k} {v}" for k, v in sorted(d["statuses"].items(), key=lambda kv: -kv[1]))
         rows.append([d["planner"], fmt_time(t["median"]), f"{fmt_time(t['p10'])} - {fmt_time(t['p90'])}",
                      f"{d['ratio_vs_nlp']:.3g}x", f"{d['ratio_vs_flow']:.3g}x",
@@ -285,8 +339,23 @@ def format_pose(res: dict) -> list[str]:
     if short:
         lines.append(f"  timed on the first frames only ({fmt_time(res['planners'][next(iter(res['planners']))]['budget_s'])} "
                      f"budget per planner): {', '.join(short)}")
-    lines.append("  fallbacks: frames that needed more than one solve / frames solved; first frame: its plan and the "
-                 "fallback solver's build (the process's cache)")
+    lines.append("  fallbacks: frames that needed more than one solve / frames solved (at the budget: the horizon's "
+                 "SQP spent its iterations at a feasible point and that plan was used); first frame: its plan and "
+                 "the fallback solver's build (the process's cache)")
+    lines.append("  the frames were flown by the paper's planner: a pose planner's warm start (its own plan, shifted) "
+                 "starts from a pose it did not fly to; its own closed loop follows")
+    cl = res.get("closed_loop", {})
+    if cl:
+        lines += ["", f"In its own closed loop (one run of the same scenario, {next(iter(cl.values()))['frames']} frames, "
+                      "each plan executed; per frame, first frame excluded)"]
+        rows = []
+        for d in cl.values():
+            t = d["time"]
+            rows.append([d["planner"], fmt_time(t["median"]), f"{fmt_time(t['p10'])} - {fmt_time(t['p90'])}",
+                         f"{d['iterations_median']:g}", f"{d['budget_frames']}/{d['frames']}",
+                         f"{d['fallback_frames']}/{d['frames']}"])
+        lines += _rows_table(rows, ["planner", "median", "p10 - p90", "SQP iterations (median)", "at the budget",
+                                    "fallbacks"])
     b = res.get("build", {})
     if "skipped" in b:
         lines.append(f"  build + compile in a fresh process: skipped ({b['skipped']})")

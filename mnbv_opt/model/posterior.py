@@ -39,16 +39,29 @@ def sx_fused_at_pose(cam: StereoCamera, A, x, r, R, belief: str = "stereo"):
     return sx_fused(At, sx_sigma_belief(cam, p, belief))
 
 
+def sx_observation_covariance(cam: StereoCamera, x, r, R):
+    """The world-frame covariance ``S = R Σ(Rᵀ(x - r)) Rᵀ`` of an observation of the world position
+    ``x`` from the pose (r, R) (7)-(9), (15)."""
+    p = ca.mtimes(R.T, x - r)
+    return ca.mtimes([R, sx_sigma_belief(cam, p), R.T])
+
+
+def sx_kalman_gain_update(U, S):
+    """The Kalman update (3c)-(3e) of a full covariance U (9x9 SX) by a position observation of
+    covariance S (3x3): ``(U - K Cᵀ, K)`` with ``C = U[:, :3]``, ``K = C (A + S)⁻¹`` the gain,
+    ``A = U[:3, :3]``."""
+    C = U[:, :3]
+    N = U[:3, :3] + S
+    N = (N + N.T) / 2
+    K = ca.mtimes(C, ca.inv(N))
+    return U - ca.mtimes(K, C.T), K
+
+
 def sx_kalman_update(cam: StereoCamera, U, x, r, R):
     """The Kalman update (3c)-(3e) of a full covariance U (9x9 SX) for an observation of the predicted
     world position ``x`` from the pose (r, R): ``U - C (A + S)⁻¹ Cᵀ``, ``C = U[:, :3]``,
     ``A = U[:3, :3]``, ``S = R Σ(Rᵀ(x - r)) Rᵀ``."""
-    p = ca.mtimes(R.T, x - r)
-    S = ca.mtimes([R, sx_sigma_belief(cam, p), R.T])
-    C = U[:, :3]
-    N = U[:3, :3] + S
-    N = (N + N.T) / 2
-    return U - ca.mtimes([C, ca.inv(N), C.T])
+    return sx_kalman_gain_update(U, sx_observation_covariance(cam, x, r, R))[0]
 
 
 def sx_horizon_covariances(cam: StereoCamera, z, U, poses, F, W):
@@ -68,4 +81,5 @@ def sx_horizon_covariances(cam: StereoCamera, z, U, poses, F, W):
     return out
 
 
-__all__ = ["sx_fused_at_pose", "sx_kalman_update", "sx_horizon_covariances"]
+__all__ = ["sx_fused_at_pose", "sx_observation_covariance", "sx_kalman_gain_update", "sx_kalman_update",
+           "sx_horizon_covariances"]

@@ -101,32 +101,15 @@ IPOPT_OPTIONS = {
 
 
 @dataclass
-class PoseNLP:
-    """The NLP of N frames for one (camera, n, N, objective, criterion, motion model) (module docstring).
+class NLPLayout:
+    """The layout of the pose NLP's variables and rows for n targets over N = ``steps`` frames (shared
+    by :class:`PoseNLP` and the horizon planner's structured solver, whose warm starts use it):
+    ``x = [u_1, v_1, ..., u_N, v_N, t_1..t_N]`` (the t only for the supremum); rows frame by frame:
+    the epigraph rows (supremum), the 5 n field-of-view rows, ‖u‖², ‖v‖²."""
 
-    Layout: ``x = [u_1, v_1, ..., u_N, v_N, t_1..t_N]`` (the t only for the supremum); ``p = [Z (d n),
-    vec U (d² n), κ (n), Zo, vec Uo (the centroid's virtual target, else empty), r0, vec R0, m, s, L, Θ,
-    c_N]`` (positions and position covariances, d = 3, in the "fused" form; full states, d = 9, in
-    the "kalman" form); ``g`` frame by frame: the epigraph rows (supremum), the 5 n field-of-view rows, ‖u‖², ‖v‖².
-    ``criteria(x, p)`` gives h(Ξ_ij) unscaled, objective targets × frames.
-    """
-
-    camera: StereoCamera
     n: int
     steps: int
     objective: str
-    criterion: str
-    model: MotionModel | None
-    form: str
-    nlp: dict
-    criteria: ca.Function
-    build_seconds: float
-    solvers: dict = field(default_factory=dict)
-    solver_seconds: dict = field(default_factory=dict)
-
-    @property
-    def dim(self) -> int:
-        return 3 if self.form == "fused" else 9
 
     @property
     def n_obj(self) -> int:
@@ -147,6 +130,32 @@ class PoseNLP:
     @property
     def ng(self) -> int:
         return self.rows_per_step * self.steps
+
+
+@dataclass
+class PoseNLP(NLPLayout):
+    """The NLP of N frames for one (camera, n, N, objective, criterion, motion model) (module docstring).
+
+    Layout (:class:`NLPLayout`): ``x = [u_1, v_1, ..., u_N, v_N, t_1..t_N]``; ``p = [Z (d n),
+    vec U (d² n), κ (n), Zo, vec Uo (the centroid's virtual target, else empty), r0, vec R0, m, s, L, Θ,
+    c_N]`` (positions and position covariances, d = 3, in the "fused" form; full states, d = 9, in
+    the "kalman" form); ``g`` frame by frame: the epigraph rows (supremum), the 5 n field-of-view rows, ‖u‖², ‖v‖².
+    ``criteria(x, p)`` gives h(Ξ_ij) unscaled, objective targets × frames.
+    """
+
+    camera: StereoCamera = None
+    criterion: str = "trace"
+    model: MotionModel | None = None
+    form: str = "kalman"
+    nlp: dict = field(default_factory=dict)
+    criteria: ca.Function | None = None
+    build_seconds: float = 0.0
+    solvers: dict = field(default_factory=dict)
+    solver_seconds: dict = field(default_factory=dict)
+
+    @property
+    def dim(self) -> int:
+        return 3 if self.form == "fused" else 9
 
     def solver(self, kind: str) -> BufferedSolver:
         """The buffered solver ``kind`` (:data:`SOLVERS`), built (and its oracle compiled) on first use."""
@@ -326,5 +335,5 @@ def check_pose(camera: StereoCamera, r0, R0, r, R, X: np.ndarray, margin: float,
     return problems
 
 
-__all__ = ["PoseNLP", "build_pose_nlp", "pose_sequence", "onto_ball", "check_pose", "POSE_OBJECTIVES", "SOLVERS",
+__all__ = ["NLPLayout", "PoseNLP", "build_pose_nlp", "pose_sequence", "onto_ball", "check_pose", "POSE_OBJECTIVES", "SOLVERS",
            "MARGIN_PAD"]

@@ -131,20 +131,23 @@ class PosePlanner(Planner):
         Z = frame.predicted.x[:, :d]
         U = frame.predicted.P[:, :d, :d]
         kappa = keep.astype(float)
-        A = frame.predicted.P[:, :3, :3]
-        if o.objective == "centroid":
-            k = keep.sum()
-            Zo, Uo = Z[keep].sum(0) / k, U[keep].sum(0) / k
-            h0 = float(criterion_value(Uo[None, :3, :3], o.criterion)[0])
-            extra = [Zo, Uo.ravel()]
-        else:
-            h0 = float(criterion_value(A[keep], o.criterion).max())
-            extra = []
-        scale = 1.0 / h0 if h0 > 0 else 1.0
+        Zo, Uo, scale = self.objective_targets(frame, keep, d)
+        extra = [Zo[0], Uo[0].ravel()] if o.objective == "centroid" else []
         turn = frame.max_turn if frame.max_turn < math.pi else math.pi
         return np.concatenate([Z.ravel(), U.reshape(frame.n, -1).ravel(), kappa, *extra, frame.position,
                                frame.rotation.ravel(order="F"), [margin, scale, frame.max_travel, turn,
                                                                  o.terminal_weight]])
+
+    def objective_targets(self, frame: Frame, keep: np.ndarray, d: int = 9):
+        """``(Zo (k, d), Uo (k, d, d), s)``: the objective targets' predicted states and covariances
+        (the kept targets for the supremum and the mean; for the centroid one virtual target, the mean
+        state and the mean covariance of the kept targets) and the scale ``s = 1 / max_i h(prior_i)``
+        that makes the objective of order one."""
+        Z, U = frame.predicted.x[keep, :d], frame.predicted.P[keep, :d, :d]
+        if self.options.objective == "centroid":
+            Z, U = Z.mean(0)[None], U.mean(0)[None]
+        h0 = float(criterion_value(U[:, :3, :3], self.options.criterion).max())
+        return Z, U, (1.0 / h0 if h0 > 0 else 1.0)
 
     def _start(self, prob, warm):
         """The primal-dual start: the warm point shifted by one frame, or the current pose (cold)."""
@@ -200,6 +203,11 @@ class PosePlanner(Planner):
         return {"ok": not problems, "status": status, "iterations": its, "problems": problems, "x": x.copy(),
                 "lam_g": B.outs["lam_g"].copy(), "poses": poses, "criteria": crit, "margin": margin}
 
+    def solver_order(self) -> list[str]:
+        """The solvers tried in turn: the options' first, then the others (:data:`SOLVERS`)."""
+        first = self.options.solver
+        return [first] + [s for s in SOLVERS if s != first]
+
     # --------------------------------------------------------------------------- the plan
     def plan(self, frame: Frame) -> Plan:
         from mnbv_opt.planners.mnbv import retreat
@@ -209,8 +217,7 @@ class PosePlanner(Planner):
             return self.hold(frame, "no_target_in_view")
         s_now = float(frame.slack[keep].min())
         margins = [frame.margin] if s_now >= frame.margin else [frame.margin, max(0.5 * s_now, 0.0)]
-        first = self.options.solver
-        attempts = [(m, solver, warm) for m in margins for solver in [first] + [s for s in SOLVERS if s != first]
+        attempts = [(m, solver, warm) for m in margins for solver in self.solver_order()
                     for warm in ((self._warm, None) if self._warm is not None else (None,))]
         its, tried, res = 0, [], None
         for m, solver, warm in attempts:  # until one solve passes the check

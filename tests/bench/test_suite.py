@@ -102,6 +102,11 @@ def test_quick_pose_planners(quick_json):
     assert po["planners"]["mnbv_nlp"]["ratio_vs_nlp"] == pytest.approx(1.0)
     assert po["planners"]["mnbv_flow"]["ratio_vs_flow"] == pytest.approx(1.0)
     assert "skipped" in po["build"]
+    assert list(po["closed_loop"]) == [f"horizon_{n}" for n in pose.QUICK_STEPS]
+    for d in po["closed_loop"].values():  # the horizon flying its own run
+        assert _is_stats(d["time"]) and d["frames"] == d["time"]["n"] >= 1 and d["time"]["median"] > 0
+        assert 0 <= d["budget_frames"] <= d["frames"] + 1 and 0 <= d["fallback_frames"] <= d["frames"] + 1
+        assert d["iterations_median"] >= 1
     t = {x["key"]: x for x in quick_json["targets"]}
     assert t["direct_warm"]["value"] == po["planners"]["direct"]["time"]["median"]
     assert isinstance(t["direct_warm"]["pass"], bool)

@@ -67,14 +67,19 @@ def test_nlp_gradients_and_hessians_match_finite_differences(objective, steps, f
 # ---------------------------------------------------------------- the same pose two ways
 @pytest.mark.parametrize("k", range(len(EASY)))
 def test_horizon_with_one_step_gives_the_direct_pose(k):
-    """N = 1 through the Kalman form (the 9x9 update) and the direct planner through Lemma 2.1 on the
-    position block: two graphs, one optimum."""
+    """N = 1 through the Kalman form (the 9x9 update) and the structured SQP of the horizon planner,
+    and the direct planner through Lemma 2.1 on the position block and CasADi's sqpmethod: two graphs
+    and two solvers, one optimum. The objective agrees to rounding; the rotation to 1e-6 (the worst
+    posterior trace is nearly flat in one rotation direction: 1.4e-7 apart on frame 0 at equal
+    objectives to 16 digits, measured)."""
     frame = EASY[k]
     a = make_planner("direct", frame.camera, DirectOptions()).plan(frame)
     b = make_planner("horizon", frame.camera, PoseOptions(steps=1)).plan(frame)
     assert a.status == b.status == "converged"
-    np.testing.assert_allclose(a.position, b.position, atol=1e-9)
-    np.testing.assert_allclose(a.rotation, b.rotation, atol=1e-8)
+    fa, fb = (_numpy_sup_trace(frame.camera, frame, p.position, p.rotation) for p in (a, b))
+    assert fb == pytest.approx(fa, rel=1e-12)
+    np.testing.assert_allclose(a.position, b.position, atol=1e-8)
+    np.testing.assert_allclose(a.rotation, b.rotation, atol=1e-6)
 
 
 @pytest.mark.parametrize("k", range(len(EASY)))
