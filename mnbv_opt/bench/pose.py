@@ -63,6 +63,8 @@ BUDGET_S = (60.0, 10.0)
 FRAMES = (61, 9)
 #: the frames of the horizon's closed-loop run (quick: the second)
 CLOSED_FRAMES = (61, 5)
+#: the horizons flown in closed loop (N = 20 would take minutes; quick: :data:`QUICK_STEPS`)
+CLOSED_STEPS = (5, 10)
 
 
 def pose_scenario():
@@ -284,7 +286,7 @@ def bench_pose_planners(quick: bool = False, frames: int | None = None, steps=No
         d["ratio_vs_nlp"] = _ratio(d["time"], P["mnbv_nlp"]["time"])
         d["ratio_vs_flow"] = _ratio(d["time"], P["mnbv_flow"]["time"])
     out["closed_loop"] = {}
-    for n in steps:
+    for n in [n for n in steps if n in CLOSED_STEPS] if not quick else steps:
         t = time.perf_counter()
         out["closed_loop"][f"horizon_{n}"] = closed_loop(scn, n, CLOSED_FRAMES[quick], objective="supremum")
         _say(progress, f"  horizon N = {n}, closed loop: {time.perf_counter() - t:.1f} s")
