@@ -100,7 +100,7 @@ def log_so3(R) -> np.ndarray:
 
 def log_so3_small(R) -> np.ndarray:
     """:func:`log_so3` in closed form for rotations by less than 3 rad (the per-frame steps of the
-    planners; about 50 times faster than the quaternion route): ``w = θ / (2 sin θ) vee(R - Rᵀ)`` with
+    planners; much faster than the quaternion route): ``w = θ / (2 sin θ) vee(R - Rᵀ)`` with
     ``θ = atan2(|vee(R - Rᵀ)| / 2, (tr R - 1) / 2)``, its series below 1e-6 rad; larger angles go to
     :func:`log_so3`."""
     R = np.asarray(R, float)

@@ -10,9 +10,12 @@ deterministic, so no measurement is needed to plan. Every frame of the horizon k
 targets' predictions in the view with the margin and moves within the travel and rotation limits.
 The first pose is executed; the solution, shifted by one frame, is the next frame's warm start.
 
-With N = 1 the planner solves the direct planner's problem through the Kalman form instead of Lemma
-2.1 (the tests compare the two). Built once per (camera, n, N, objective, criterion, motion model),
-its oracle compiled and cached (:mod:`mnbv_opt.planners.pose_nlp`).
+The solver (``solver = "sqp"``, the default) is the structure-exploiting SQP of
+:mod:`mnbv_opt.planners.horizon_sqp`, its kernels compiled and cached per (camera, criterion, motion
+model, N); up to N = 5 Ipopt on the single-shooting NLP of :mod:`mnbv_opt.planners.pose_nlp` is its
+fallback (``solver = "ipopt"`` tries that NLP first, at any N, and builds it: tens of seconds and
+seconds per frame beyond N = 5). With N = 1 the planner solves the direct planner's problem through
+the Kalman form instead of Lemma 2.1 (the tests compare the two).
 """
 
 from __future__ import annotations
@@ -39,9 +42,10 @@ class HorizonPlanner(PosePlanner):
     form = "kalman"
 
     def solver_order(self) -> list[str]:
-        """The structured SQP alone above :data:`~mnbv_opt.planners.pose_nlp.EXACT_HESSIAN_STEPS` frames
-        (the single-shooting NLP Ipopt would solve is then built in tens of seconds and solved in
-        seconds, with an approximate Hessian); else as the direct planner."""
+        """With ``solver = "sqp"``: the structured SQP alone above
+        :data:`~mnbv_opt.planners.pose_nlp.EXACT_HESSIAN_STEPS` frames (the single-shooting NLP Ipopt
+        would solve is then built in tens of seconds and solved in seconds, with an approximate
+        Hessian); else as the direct planner (the first solver, then the other)."""
         order = super().solver_order()
         if self.options.steps > EXACT_HESSIAN_STEPS and order[0] == "sqp":
             return ["sqp"]
@@ -83,10 +87,11 @@ class HorizonPlanner(PosePlanner):
         except RuntimeError as exc:  # e.g. the QP plugin missing from this CasADi build
             return {"ok": False, "status": f"Exception: {exc}".splitlines()[0], "iterations": 0, "problems": []}
         status, its = res["status"], res["iterations"]
-        if status == "Maximum_Iterations_Exceeded" and res["viol"] <= horizon_sqp.FEAS_TOL:
-            # the iteration budget is spent at a feasible point that improves on the start (the merit
-            # decreases monotonically): its first pose is used if it passes the check, as a real-time
-            # iteration scheme would (the bench and the studies count these frames)
+        if (status == "Maximum_Iterations_Exceeded" and res["viol"] <= horizon_sqp.FEAS_TOL
+                and (res["viol_start"] > horizon_sqp.FEAS_TOL or res["f"] <= res["f_start"])):
+            # the iteration budget is spent at a feasible point that improves on the start (feasible
+            # where the start was not, or a lower objective): its first pose is used if it passes the
+            # check, as a real-time iteration scheme would (the bench counts these frames)
             status = "Iteration_Budget_Spent"
         elif status not in SOLVED:
             return {"ok": False, "status": status, "iterations": its, "problems": [f"not solved: {status}"]}

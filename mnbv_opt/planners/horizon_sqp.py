@@ -50,6 +50,7 @@ the planner may still use it (:class:`~mnbv_opt.planners.horizon.HorizonPlanner`
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import os
 import sys
@@ -71,7 +72,7 @@ from mnbv_opt.planners.pose_nlp import MARGIN_PAD
 STEP_TOL = 1e-7
 #: field-of-view rows in metres (below MARGIN_PAD: a converged target never falls short of the margin),
 #: travel and rotation rows relative
-FEAS_TOL = 5e-8
+FEAS_TOL = 2.5e-8
 #: converged when the merit's predicted decrease is below this, relative to the objective
 DECREASE_TOL = 1e-12
 #: a feasible point where the line search finds no better one is accepted when the objective's
@@ -302,11 +303,13 @@ def _qp(nv: int, nc: int, plugin: str = "daqp") -> Buffered:
     its previous call, which makes a plan depend on the ones before it at the 1e-9 level)."""
     with _LOCK:
         B = None if plugin == "qpoases" else _QP.get((nv, nc, plugin))
-        if B is None:
+        if B is None:  # (qpOASES is not stored: built afresh every time)
             with _stdout_silenced():  # (qpOASES prints its licence banner on stdout when it sets up)
                 S = ca.conic("horizon_qp", plugin, {"h": ca.Sparsity.dense(nv, nv), "a": ca.Sparsity.dense(nc, nv)},
                              {"error_on_fail": False, "print_time": False, **QP_PLUGINS[plugin]})
-                B = _QP[(nv, nc, plugin)] = Buffered(S)
+                B = Buffered(S)
+                if plugin != "qpoases":
+                    _QP[(nv, nc, plugin)] = B
             B.names = dict(zip(S.name_in(), range(S.n_in()), strict=True))
             B.outnames = dict(zip(S.name_out(), range(S.n_out()), strict=True))
         return B
@@ -432,7 +435,7 @@ def _evaluate(prob: HorizonProblem, K: _Kernels, r: np.ndarray, R: np.ndarray, o
     Lk.args[3][:] = Rv.ravel()
     Lk.args[4][:] = lam.ravel()
     Lk.args[5][:] = 1.0 / prob.travel**2
-    Lk.args[6][:] = 1.0 / (2.0 - 2.0 * math.cos(prob.turn)) if prob.turn < math.pi else 0.0
+    Lk.args[6][:] = 1.0 / (4.0 * math.sin(0.5 * prob.turn) ** 2) if prob.turn < math.pi else 0.0  # (2 - 2 cos Θ)
     Lk()
     e.lg = Lk.res[0].reshape(N, 2).copy()
     e.lJ = Lk.res[1].reshape(N, 12, 2).transpose(0, 2, 1).copy()
@@ -558,7 +561,8 @@ def _convexified(H: np.ndarray, A: np.ndarray, active: np.ndarray) -> np.ndarray
     """A positive definite stand-in for the Lagrangian's Hessian H that keeps its curvature on the
     tangent space of the active rows: ``H + ρ Σ_active â âᵀ`` (â the rows normalized), which has the
     same reduced Hessian and, when that is positive definite, is positive definite itself for ρ large
-    enough (Debreu's lemma); ρ is doubled from ``10 |λ_min(H)|`` until it is, and what negative
+    enough (Debreu's lemma); ρ is multiplied by 4 from ``max(10 |λ_min(H)|, 10 MIN_EIG)`` until it is
+    (six times at most), and what negative
     curvature remains (none on the tangent space if the reduced Hessian is PD) is clipped to
     :data:`MIN_EIG`. Near a solution the added term costs nothing: the step's component along the
     active normals is the constraints' residual, of second order."""
@@ -570,7 +574,7 @@ def _convexified(H: np.ndarray, A: np.ndarray, active: np.ndarray) -> np.ndarray
         Aa = A[active]
         Aa = Aa / np.maximum(np.linalg.norm(Aa, axis=1), 1e-300)[:, None]
         AtA = Aa.T @ Aa
-        rho = 10.0 * abs(float(np.linalg.eigvalsh(H)[0]))
+        rho = max(10.0 * abs(float(np.linalg.eigvalsh(H)[0])), 10.0 * MIN_EIG)
         for _ in range(6):
             Hr = H + rho * AtA
             if _is_pd(Hr - I):
@@ -603,11 +607,13 @@ def solve(prob: HorizonProblem, r: np.ndarray, R: np.ndarray, lam0: dict | None 
     """Solve the horizon NLP from the poses r (N, 3), R (N, 3, 3) (module docstring).
 
     ``lam0``: multipliers of an earlier solve (``om``, ``mu``, ``lam``) or None. Returns a dict with
-    ``status`` ("Solve_Succeeded", "Maximum_Iterations_Exceeded", "Infeasible_Problem_Detected",
-    "Invalid_Number_Detected", "QP_Failed"), ``iterations``, ``r``, ``R`` (the poses), ``h`` (k, N) the
+    ``status`` ("Solve_Succeeded", "Solved_To_Acceptable_Level" (no step helps the merit, the predicted
+    decrease below :data:`ACCEPT_DECREASE`), "Maximum_Iterations_Exceeded", "Search_Direction_Becomes_Too_Small",
+    "Infeasible_Problem_Detected", "Invalid_Number_Detected", "QP_Failed"), ``iterations``, ``r``, ``R`` (the poses), ``h`` (k, N) the
     criteria at them, ``lam`` (the multipliers, for a warm start), ``viol`` (the largest violation),
-    ``history`` (per accepted step: objective, scaled step, violation, step length) and ``last_step``
-    (the last QP's scaled step).
+    ``history`` (per accepted step: objective, scaled step, violation, step length), ``last_step``
+    (the last QP's scaled step), ``f`` and ``f_start`` (the objective at the end and at the start, in
+    the solver's normalized scale) and ``viol_start``.
     """
     K = kernels(prob.camera, prob.criterion, prob.model, prob.steps)
     N, n, k = prob.steps, prob.X.shape[1], prob.Zo.shape[0]
@@ -645,6 +651,15 @@ def solve(prob: HorizonProblem, r: np.ndarray, R: np.ndarray, lam0: dict | None 
     e = _evaluate(prob, K, r, R, weights(om), mu, lam)
     if not e.ok:
         return {"status": "Invalid_Number_Detected", "iterations": 0}
+    # the objective rescaled to N at the start: the tolerances and the Hessian's floor assume an objective
+    # of order one per frame, which s = 1 / max h(prior) does not give the determinant (its posterior values
+    # are orders of magnitude below the prior's); multipliers in and out in the caller's scale
+    gain = N / e.f if (math.isfinite(e.f) and e.f > 0) else 1.0
+    if gain != 1.0:
+        prob = dataclasses.replace(prob, scale=prob.scale * gain)
+        mu, lam = mu * gain, lam * gain
+        e = _evaluate(prob, K, r, R, weights(om), mu, lam)
+    f_start, viol_start = e.f, float(e.viol.max(initial=0.0))
     for its in range(1, max_iter + 1):  # noqa: B007 (the count is returned)
         # ---- the QP at the iterate: its constraint rows
         A[:] = 0.0
@@ -681,6 +696,9 @@ def solve(prob: HorizonProblem, r: np.ndarray, R: np.ndarray, lam0: dict | None 
         Hq[:] = 0.0
         Hq[:ny, :ny] = D[:, None] * Hf * D[None, :]
         Hq[ny:, ny:] = np.eye(nt + N) * TAU
+        if not np.all(np.isfinite(Hq)):
+            status = "Invalid_Number_Detected"
+            break
         Hq[:ny + nt, :ny + nt] = _convexified(Hq[:ny + nt, :ny + nt], A[:, :ny + nt],
                                               _active(rows_epi, om, mu, lam, prob.turn < math.pi))
         grad = np.zeros(nv)
@@ -691,7 +709,7 @@ def solve(prob: HorizonProblem, r: np.ndarray, R: np.ndarray, lam0: dict | None 
         grad[ny + nt:] = nu
         lbx[:ny], ubx[:ny] = -delta, delta
         keep = _may_bind(A, lba, uba, delta, ny, nt, len(rows_epi), N)
-        for _ in range(4):  # (ν raised while the QP keeps a violation it could remove)
+        for _ in range(4):  # (ν raised, up to NU_MAX, while the QP keeps an elastic slack: a violation)
             grad[ny + nt:] = nu
             ok, d, lam_a = _solve_qp(Hq, grad, A, lba, uba, lbx, ubx, keep)
             if not ok or d[ny + nt:].max(initial=0.0) <= 1e-12 or nu >= NU_MAX:
@@ -700,20 +718,19 @@ def solve(prob: HorizonProblem, r: np.ndarray, R: np.ndarray, lam0: dict | None 
         if not ok:
             status = "QP_Failed"
             break
-        la = lam_a
         y = d[:ny]
         # the QP's multipliers, in the problem's layout (CasADi's sign: lam_a > 0 at an upper bound)
         om_q = np.zeros((k, N))
         row = 0
         for i, j in rows_epi:
-            om_q[i, j] = max(la[row], 0.0)
+            om_q[i, j] = max(lam_a[row], 0.0)
             row += 1
         mu_q = np.zeros((N, n, 5))
         nk = 5 * n
         for j in range(N):
-            mu_q[j] = np.minimum(la[row: row + nk], 0.0).reshape(n, 5)
+            mu_q[j] = np.minimum(lam_a[row: row + nk], 0.0).reshape(n, 5)
             row += nk
-        lam_q = np.maximum(la[row: row + 2 * N], 0.0).reshape(N, 2)
+        lam_q = np.maximum(lam_a[row: row + 2 * N], 0.0).reshape(N, 2)
         # ---- the merit and the line search
         # (exact for the grouped l1 merit: ν above every frame's Σ|μ| and every limit row's λ)
         nu = max(nu, 1.1 * float(np.abs(mu_q).reshape(N, -1).sum(1).max(initial=0.0)),
@@ -777,7 +794,8 @@ def solve(prob: HorizonProblem, r: np.ndarray, R: np.ndarray, lam0: dict | None 
             delta = min(2.0 * delta, TRUST)
         history.append((e.f, ymax, float(e.viol.max(initial=0.0)), alpha))
     return {"status": status, "iterations": its, "r": r, "R": R, "h": e.h, "viol": float(e.viol.max(initial=0.0)),
-            "lam": {"om": om, "mu": mu, "lam": lam}, "history": history, "last_step": last_step}
+            "lam": {"om": om, "mu": mu / gain, "lam": lam / gain}, "history": history, "last_step": last_step,
+            "f": e.f, "f_start": f_start, "viol_start": viol_start}
 
 
 __all__ = ["HorizonProblem", "solve", "kernels", "build_chain_kernel", "build_local_hessian_kernel", "build_fov_kernel",

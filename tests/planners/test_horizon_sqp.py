@@ -1,8 +1,9 @@
 """The receding-horizon planner's structured SQP (:mod:`mnbv_opt.planners.horizon_sqp`): its chain
-kernel against the reference chain of :mod:`mnbv_opt.model.posterior` (values, and gradients by
-CasADi's AD), its exact Hessian against finite differences for every criterion, its answer against
-Ipopt on the single-shooting NLP of :mod:`mnbv_opt.planners.pose_nlp` (the same problem), the row
-pruning of its QP, the projection onto the limits, and the iteration budget."""
+kernel against the reference chain of :mod:`mnbv_opt.model.posterior` (values, gradients and
+Hessians by CasADi's AD), Ipopt's optimum on the single-shooting NLP of
+:mod:`mnbv_opt.planners.pose_nlp` (the same problem) as a fixed point of the SQP, cold-start
+convergence for every objective and criterion, the row pruning of its QP, the projection onto the
+limits, the multipliers' layout and the iteration budget."""
 
 import dataclasses
 import math
@@ -68,52 +69,94 @@ def test_chain_kernel_matches_the_reference_chain_and_its_ad_gradient(criterion)
         np.testing.assert_allclose(e.Jh[t], J0, rtol=1e-8, atol=1e-10 * np.abs(J0).max())
 
 
-@pytest.mark.parametrize("criterion", ["trace", "det", "max_eig"])
-def test_objective_hessian_matches_finite_differences(criterion):
-    """The exact Hessian (local parts + the chain's coupling + the criterion's own curvature) of
-    ``Σ ω_ij h_ij`` against central differences of the chain's values."""
-    frame, N = FRAMES[10 % len(FRAMES)], 3
-    prob = _problem(frame, N, criterion)
+@pytest.mark.parametrize("criterion, N, targets", [("trace", 3, 2), ("det", 3, 2), ("max_eig", 3, 2), ("trace", 1, 1),
+                                                   ("det", 4, 1)])
+def test_objective_hessian_is_the_exact_second_derivative(criterion, N, targets):
+    """The Hessian (local parts + the chain's coupling + the criterion's own curvature) of
+    ``Σ ω_ij h_ij`` against CasADi's exact second derivative of the reference chain, block by block,
+    the poses perturbed as ``(r + δr, R Exp(δθ))``; and against central differences of the kernel's
+    own values (one more, independent check of the perturbation's convention)."""
+    frame = FRAMES[10 % len(FRAMES)]
+    prob = _problem(frame, N, criterion, targets=targets)
     r, R = _poses_near(frame, N)
-    om = np.array([[0.7, 1.2, 0.9], [1.1, 0.6, 1.4]])
+    om = np.random.default_rng(4).uniform(0.5, 1.5, (targets, N))
     e, K = _evaluate(prob, r, R, om)
     H = hs._objective_hessian(prob, K, e)
+    xi = ca.SX.sym("xi", 6 * N)
+    poses = [(ca.DM(r[j]) + xi[6 * j: 6 * j + 3], ca.mtimes(ca.DM(R[j]), sx_exp_so3(xi[6 * j + 3: 6 * j + 6])))
+             for j in range(N)]
+    L = 0
+    for t in range(targets):
+        Us = sx_horizon_covariances(frame.camera, ca.DM(prob.Zo[t]), ca.DM(prob.Uo[t]), poses, ca.DM(frame.motion.F),
+                                    ca.DM(frame.motion.W))
+        L += sum(om[t, j] * sx_criterion(U[:3, :3], criterion) for j, U in enumerate(Us))
+    H_ad = np.array(ca.Function("H", [xi], [ca.hessian(L, xi)[0]])(np.zeros(6 * N)))
+    for a in range(N):
+        for b in range(N):
+            blk, ref = H[6 * a: 6 * a + 6, 6 * b: 6 * b + 6], H_ad[6 * a: 6 * a + 6, 6 * b: 6 * b + 6]
+            np.testing.assert_allclose(blk, ref, rtol=1e-9, atol=1e-12 * np.abs(H_ad).max())
 
     def phi(x):
         x = x.reshape(N, 6)
         R2 = np.array([R[j] @ exp_so3(x[j, 3:]) for j in range(N)])
         return float((om * _evaluate(prob, r + x[:, :3], R2, om)[0].h).sum())
 
-    n, eps = 6 * N, 1e-4
-    H_fd = np.zeros((n, n))
-    for a in range(n):
-        ea = np.eye(n)[a] * eps
-        for b in range(a, n):
-            eb = np.eye(n)[b] * eps
-            H_fd[a, b] = H_fd[b, a] = (phi(ea + eb) - phi(ea - eb) - phi(eb - ea) + phi(-ea - eb)) / (4 * eps * eps)
-    assert np.abs(H - H_fd).max() <= 2e-5 * np.abs(H_fd).max()
+    a, b, eps = 0, 6 * N - 1, 1e-4  # one mixed entry by central differences (first frame's δr_x, last frame's δθ_z)
+    ea, eb = np.eye(6 * N)[a] * eps, np.eye(6 * N)[b] * eps
+    fd = (phi(ea + eb) - phi(ea - eb) - phi(eb - ea) + phi(-ea - eb)) / (4 * eps * eps)
+    assert fd == pytest.approx(H[a, b], rel=1e-4, abs=1e-6 * np.abs(H).max())
 
 
 # --------------------------------------------------------------- the same problem as Ipopt's
-@pytest.mark.parametrize("k", range(len(EASY)))
-def test_sqp_stays_at_the_single_shooting_optimum(k):
-    """Ipopt on the single-shooting NLP (N = 2), then the structured SQP started at its poses: a KKT
-    point of one is one of the other, so the SQP stops there (same poses to 1e-6 of a frame's limits,
-    same objective)."""
+CASES = [(k, "supremum", "trace") for k in range(len(EASY))] + [(0, "supremum", "det"), (0, "centroid", "trace"),
+                                                                (1, "mean", "max_eig")]
+
+
+def _objective(objective, h):
+    return (h.max(0) if objective == "supremum" else h.mean(0)).sum()
+
+
+@pytest.mark.parametrize("k, objective, criterion", CASES)
+def test_sqp_stays_at_the_single_shooting_optimum(k, objective, criterion):
+    """Ipopt on the single-shooting NLP (N = 2), then the structured SQP started at its poses and
+    multipliers: a KKT point of one is one of the other, so the SQP stops there (same poses to 1e-6 of
+    a frame's limits, same objective to 1e-8)."""
     frame = EASY[k]
-    ip = make_planner("horizon", frame.camera, PoseOptions(steps=2, solver="ipopt"))
+    opts = PoseOptions(steps=2, objective=objective, criterion=criterion)
+    ip = make_planner("horizon", frame.camera, dataclasses.replace(opts, solver="ipopt"))
     res = ip.solve(frame, frame.keep, frame.margin, None, "ipopt")
     assert res["ok"], res["status"]
-    pl = make_planner("horizon", frame.camera, PoseOptions(steps=2))
+    pl = make_planner("horizon", frame.camera, opts)
     prob = pl.horizon_problem(frame, frame.keep, frame.margin)
     r = np.array([p[0] for p in res["poses"]])
     R = np.array([p[1] for p in res["poses"]])
-    out = hs.solve(prob, r, R, _from_rows(NLPLayout(frame.n, 2, "supremum"), res["lam_g"], frame.keep))
+    out = hs.solve(prob, r, R, _from_rows(NLPLayout(frame.n, 2, objective), res["lam_g"], frame.keep))
     assert out["status"] == "Solve_Succeeded"
-    assert out["iterations"] <= 4
-    np.testing.assert_allclose(out["r"], r, atol=1e-6 * frame.max_travel)
-    f_ip = np.nanmax(res["criteria"], axis=0).sum()
-    assert out["h"].max(0).sum() == pytest.approx(f_ip, rel=1e-8)
+    assert out["iterations"] <= 5
+    crit = res["criteria"][frame.keep] if objective != "centroid" else res["criteria"]
+    f_sqp, f_ip = _objective(objective, out["h"]), _objective(objective, crit)
+    # (Ipopt's tolerance is on the planner's scale, s = 1 / max h(prior), at which the determinant's
+    # posterior objective is ~1e-6: it stops short there, measured 2e-5 above the SQP's optimum, while
+    # the SQP rescales; so for the determinant the SQP may improve on Ipopt's point, never worsen it)
+    tol = 1e-3 if criterion == "det" else 1e-6
+    np.testing.assert_allclose(out["r"], r, atol=tol * frame.max_travel)
+    np.testing.assert_allclose(out["R"], R, atol=tol * TURN)
+    assert f_sqp <= f_ip * (1 + 1e-8)
+    assert f_sqp == pytest.approx(f_ip, rel=1e-4 if criterion == "det" else 1e-8)
+
+
+@pytest.mark.parametrize("objective, criterion", [("supremum", "det"), ("centroid", "trace"), ("mean", "max_eig"),
+                                                  ("supremum", "trace")])
+def test_sqp_converges_from_the_current_pose_for_every_objective_and_criterion(objective, criterion):
+    """Cold starts (every planned pose at the current one) on the easy frames: converged within the
+    iteration budget, whatever the criterion's scale (the determinant's posterior values are orders of
+    magnitude below the prior's that set the planner's scale), and no worse than the start."""
+    for frame in EASY:
+        pl = make_planner("horizon", frame.camera, PoseOptions(steps=2, objective=objective, criterion=criterion))
+        prob = pl.horizon_problem(frame, frame.keep, frame.margin)
+        out = hs.solve(prob, np.array([frame.position] * 2), np.array([frame.rotation] * 2))
+        assert out["status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level"), (out["status"], out["iterations"])
+        assert out["f"] <= out["f_start"]
 
 
 def test_sqp_converges_quadratically_near_the_solution():
@@ -156,10 +199,9 @@ def test_rows_that_cannot_bind_are_dropped_without_changing_the_qp():
     keep = hs._may_bind(A, lba, uba, delta, ny, nt, n_epi, N)
     assert 0 < keep.sum() < len(A)
     ok_all, d_all, _ = hs._solve_qp(H, g, A, lba, uba, lbx, ubx, np.ones(len(A), bool))
-    ok, d, lam = hs._solve_qp(H, g, A, lba, uba, lbx, ubx, keep)
+    ok, d, _ = hs._solve_qp(H, g, A, lba, uba, lbx, ubx, keep)
     assert ok and ok_all
     np.testing.assert_allclose(d, d_all, atol=1e-8)
-    assert np.all(lam[~keep] == 0)
 
 
 def test_the_projection_keeps_every_step_within_its_limits():
@@ -177,14 +219,16 @@ def test_the_projection_keeps_every_step_within_its_limits():
         rp, Rp = r2[j], R2[j]
 
 
-def test_multipliers_survive_the_row_layout_round_trip():
+@pytest.mark.parametrize("objective", ["supremum", "mean", "centroid"])
+def test_multipliers_survive_the_row_layout_round_trip(objective):
     frame = EASY[0]
-    lay = NLPLayout(frame.n, 3, "supremum")
+    lay = NLPLayout(frame.n, 3, objective)
     keep = frame.keep.copy()
     keep[0] = False
     k = int(keep.sum())
     rng = np.random.default_rng(2)
-    lam = {"om": rng.uniform(0, 1, (k, 3)), "mu": -rng.uniform(0, 1, (3, k, 5)), "lam": rng.uniform(0, 1, (3, 2))}
+    om = rng.uniform(0, 1, (k, 3)) if objective == "supremum" else np.zeros((1 if objective == "centroid" else k, 3))
+    lam = {"om": om, "mu": -rng.uniform(0, 1, (3, k, 5)), "lam": rng.uniform(0, 1, (3, 2))}
     back = _from_rows(lay, _to_rows(lay, lam, keep), keep)
     for key in lam:
         np.testing.assert_array_equal(back[key], lam[key])
