@@ -72,12 +72,21 @@ from mnbv_opt.planners.pose_nlp import MARGIN_PAD
 STEP_TOL = 1e-7
 #: field-of-view rows in metres (below MARGIN_PAD: a converged target never falls short of the margin),
 #: travel and rotation rows relative
-FEAS_TOL = 2.5e-8
+FEAS_TOL = 5e-8
 #: converged when the merit's predicted decrease is below this, relative to the objective
 DECREASE_TOL = 1e-12
 #: a feasible point where the line search finds no better one is accepted when the objective's
 #: predicted decrease is below this (relative)
 ACCEPT_DECREASE = 1e-8
+#: the band of the objective per frame at the start (planner's scale) left as it is; outside, the
+#: objective is rescaled to one per frame (rescaling the trace's too cost iterations in closed loop, measured)
+RESCALE_BAND = (1e-2, 1e2)
+#: converged to an acceptable level when feasible and the objective fell by less than STALL_RTOL
+#: (relative) over the last STALL_STEPS accepted steps: the posterior traces then differ by less than
+#: 0.01 %, far below what the filters' estimates can tell apart, while the steps may still crawl along
+#: a nearly flat direction (a roll of a later frame) on curved field-of-view rows
+STALL_STEPS = 3
+STALL_RTOL = 1e-4
 #: iterations per solve
 MAX_ITER = 40
 #: the smallest eigenvalue the QP's Hessian is clipped to (scaled variables; the objective is of order one)
@@ -453,7 +462,7 @@ def _evaluate(prob: HorizonProblem, K: _Kernels, r: np.ndarray, R: np.ndarray, o
     # (measured against half the pad: the QP asks for the whole pad, the merit forgives what the rows'
     # curvature costs within the other half, so that steps are not refused for a few nanometres that
     # leave every target beyond the margin itself; Maratos, measured on the receding horizon)
-    fv = (-e.fg).reshape(N, -1).max(1) - 0.5 * MARGIN_PAD
+    fv = (-e.fg).reshape(N, -1).max(1) - 0.25 * MARGIN_PAD
     lv = e.lg - 1.0
     if prob.turn >= math.pi:
         lv[:, 1] = -np.inf
@@ -603,10 +612,11 @@ def _onto_limits(prob: HorizonProblem, r: np.ndarray, R: np.ndarray) -> tuple[np
 
 
 def solve(prob: HorizonProblem, r: np.ndarray, R: np.ndarray, lam0: dict | None = None,
-          max_iter: int = MAX_ITER) -> dict:
+          max_iter: int = MAX_ITER, stall_rtol: float = STALL_RTOL) -> dict:
     """Solve the horizon NLP from the poses r (N, 3), R (N, 3, 3) (module docstring).
 
-    ``lam0``: multipliers of an earlier solve (``om``, ``mu``, ``lam``) or None. Returns a dict with
+    ``lam0``: multipliers of an earlier solve (``om``, ``mu``, ``lam``) or None; ``stall_rtol``: the
+    acceptable-level stop (:data:`STALL_RTOL`; 0: none, converge to :data:`STEP_TOL`). Returns a dict with
     ``status`` ("Solve_Succeeded", "Solved_To_Acceptable_Level" (no step helps the merit, the predicted
     decrease below :data:`ACCEPT_DECREASE`), "Maximum_Iterations_Exceeded", "Search_Direction_Becomes_Too_Small",
     "Infeasible_Problem_Detected", "Invalid_Number_Detected", "QP_Failed"), ``iterations``, ``r``, ``R`` (the poses), ``h`` (k, N) the
@@ -651,10 +661,13 @@ def solve(prob: HorizonProblem, r: np.ndarray, R: np.ndarray, lam0: dict | None 
     e = _evaluate(prob, K, r, R, weights(om), mu, lam)
     if not e.ok:
         return {"status": "Invalid_Number_Detected", "iterations": 0}
-    # the objective rescaled to N at the start: the tolerances and the Hessian's floor assume an objective
-    # of order one per frame, which s = 1 / max h(prior) does not give the determinant (its posterior values
-    # are orders of magnitude below the prior's); multipliers in and out in the caller's scale
-    gain = N / e.f if (math.isfinite(e.f) and e.f > 0) else 1.0
+    # the objective rescaled to N at the start when it is far from order one per frame (RESCALE_BAND): the
+    # tolerances and the Hessian's floor assume that order, which s = 1 / max h(prior) gives the trace
+    # but not the determinant (its posterior values are orders of magnitude below the prior's);
+    # multipliers in and out in the caller's scale
+    gain = 1.0
+    if math.isfinite(e.f) and e.f > 0 and not RESCALE_BAND[0] <= e.f / N <= RESCALE_BAND[1]:
+        gain = N / e.f
     if gain != 1.0:
         prob = dataclasses.replace(prob, scale=prob.scale * gain)
         mu, lam = mu * gain, lam * gain
@@ -793,6 +806,10 @@ def solve(prob: HorizonProblem, r: np.ndarray, R: np.ndarray, lam0: dict | None 
         elif ymax >= 0.99 * delta:
             delta = min(2.0 * delta, TRUST)
         history.append((e.f, ymax, float(e.viol.max(initial=0.0)), alpha))
+        if (len(history) > STALL_STEPS and history[-1][2] <= FEAS_TOL
+                and history[-1 - STALL_STEPS][0] - e.f <= stall_rtol * abs(e.f)):
+            status = "Solved_To_Acceptable_Level"  # (feasible, and the objective has stopped moving)
+            break
     return {"status": status, "iterations": its, "r": r, "R": R, "h": e.h, "viol": float(e.viol.max(initial=0.0)),
             "lam": {"om": om, "mu": mu / gain, "lam": lam / gain}, "history": history, "last_step": last_step,
             "f": e.f, "f_start": f_start, "viol_start": viol_start}

@@ -165,7 +165,7 @@ def test_sqp_converges_quadratically_near_the_solution():
     prob = pl.horizon_problem(frame, frame.keep, frame.margin)
     r = np.array([frame.position] * 3)
     R = np.array([frame.rotation] * 3)
-    out = hs.solve(prob, r, R)
+    out = hs.solve(prob, r, R, stall_rtol=0.0)  # (no acceptable-level stop: to the step tolerance)
     assert out["status"] == "Solve_Succeeded"
     steps = [h[1] for h in out["history"] if h[3] == 1.0] + [out["last_step"]]
     small = [s for s in steps if s < 1e-2]
