@@ -92,10 +92,11 @@ MAX_ITER = 40
 #: the smallest eigenvalue the QP's Hessian is clipped to (scaled variables; the objective is of order one)
 MIN_EIG = 1e-6
 #: the first penalty of the merit and of the QP's elastic slacks (objective of order one per frame,
-#: field-of-view rows in metres: a violation of 0.1 mm costs as much as the objective); raised to
-#: 1.1 times the multipliers when they exceed it
+#: field-of-view rows in metres); raised to 1.1 times the multipliers when they exceed it, and tenfold
+#: (once per iteration) when the QP keeps a slack, up to NU_MAX (a violation of 0.1 mm then costs one
+#: frame's objective; larger values made both QP solvers fail on the ill-conditioned QPs, measured)
 NU0 = 1.0
-NU_MAX = 1e8
+NU_MAX = 1e4
 #: the QP's curvature on the epigraph steps and the elastic slacks (it only damps them: their optimal
 #: values are set by the rows); 1e-2 keeps DAQP's dual well conditioned (1e-6 made it return points
 #: off its rows, measured)
@@ -571,7 +572,7 @@ def _convexified(H: np.ndarray, A: np.ndarray, active: np.ndarray) -> np.ndarray
     tangent space of the active rows: ``H + ρ Σ_active â âᵀ`` (â the rows normalized), which has the
     same reduced Hessian and, when that is positive definite, is positive definite itself for ρ large
     enough (Debreu's lemma); ρ is multiplied by 4 from ``max(10 |λ_min(H)|, 10 MIN_EIG)`` until it is
-    (six times at most), and what negative
+    (three times at most), and what negative
     curvature remains (none on the tangent space if the reduced Hessian is PD) is clipped to
     :data:`MIN_EIG`. Near a solution the added term costs nothing: the step's component along the
     active normals is the constraints' residual, of second order."""
@@ -584,7 +585,7 @@ def _convexified(H: np.ndarray, A: np.ndarray, active: np.ndarray) -> np.ndarray
         Aa = Aa / np.maximum(np.linalg.norm(Aa, axis=1), 1e-300)[:, None]
         AtA = Aa.T @ Aa
         rho = max(10.0 * abs(float(np.linalg.eigvalsh(H)[0])), 10.0 * MIN_EIG)
-        for _ in range(6):
+        for _ in range(3):
             Hr = H + rho * AtA
             if _is_pd(Hr - I):
                 return Hr
@@ -722,7 +723,7 @@ def solve(prob: HorizonProblem, r: np.ndarray, R: np.ndarray, lam0: dict | None 
         grad[ny + nt:] = nu
         lbx[:ny], ubx[:ny] = -delta, delta
         keep = _may_bind(A, lba, uba, delta, ny, nt, len(rows_epi), N)
-        for _ in range(4):  # (ν raised, up to NU_MAX, while the QP keeps an elastic slack: a violation)
+        for _ in range(2):  # (ν raised once, up to NU_MAX, when the QP keeps an elastic slack: a violation)
             grad[ny + nt:] = nu
             ok, d, lam_a = _solve_qp(Hq, grad, A, lba, uba, lbx, ubx, keep)
             if not ok or d[ny + nt:].max(initial=0.0) <= 1e-12 or nu >= NU_MAX:
