@@ -43,7 +43,21 @@ class _Task:
     frames: int
 
 
+_BLAS: list = []
+
+
+def _one_blas_thread() -> None:
+    """This worker process runs one BLAS thread (once per process): the runs are the parallelism, and
+    several BLAS threads per worker on the same cores oversubscribe them (the horizon planner's small
+    dense products ran about ten times slower with two workers on two cores, measured)."""
+    if not _BLAS:
+        from threadpoolctl import threadpool_limits
+
+        _BLAS.append(threadpool_limits(limits=1, user_api="blas"))
+
+
 def _task(t: _Task, stop=None) -> RunResult:
+    _one_blas_thread()
     with _RUN_LOCK:
         return simulate_run(t.scenario, t.objective, t.run, seed=t.seed, realization=t.realization, frames=t.frames,
                             stop=stop)
@@ -236,8 +250,10 @@ def _run_here(tasks, progress, done, walls, runs) -> None:
 
 
 def _ignore_sigint() -> None:
-    """Worker processes ignore Ctrl-C: the parent terminates them (no solver cut short mid-call)."""
+    """Worker processes ignore Ctrl-C: the parent terminates them (no solver cut short mid-call); they
+    run one BLAS thread each (:func:`_one_blas_thread`)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _one_blas_thread()
 
 
 def _run_pool(scn, realization, tasks, workers, progress, done, walls, runs) -> None:
