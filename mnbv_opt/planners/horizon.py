@@ -27,8 +27,8 @@ import numpy as np
 from mnbv_opt.geometry import log_so3_small
 from mnbv_opt.planners import horizon_sqp
 from mnbv_opt.planners.base import Frame, register
-from mnbv_opt.planners.pose_nlp import EXACT_HESSIAN_STEPS, NLPLayout, check_pose, onto_ball, pose_sequence
-from mnbv_opt.planners.true_objective import SOLVED, PoseOptions, PosePlanner
+from mnbv_opt.planners.pose_nlp import EXACT_HESSIAN_STEPS, NLPLayout, onto_ball, pose_sequence
+from mnbv_opt.planners.true_objective import SOLVED, PoseOptions, PosePlanner, failed_solve
 
 
 @register
@@ -85,7 +85,7 @@ class HorizonPlanner(PosePlanner):
         try:
             res = horizon_sqp.solve(prob, r, R, lam0)
         except RuntimeError as exc:  # e.g. the QP plugin missing from this CasADi build
-            return {"ok": False, "status": f"Exception: {exc}".splitlines()[0], "iterations": 0, "problems": []}
+            return failed_solve(f"Exception: {exc}")
         status, its = res["status"], res["iterations"]
         if (status == "Maximum_Iterations_Exceeded" and res["viol"] <= horizon_sqp.FEAS_TOL
                 and (res["viol_start"] > horizon_sqp.FEAS_TOL or res["f"] <= res["f_start"])):
@@ -94,16 +94,11 @@ class HorizonPlanner(PosePlanner):
             # check, as a real-time iteration scheme would (the bench counts these frames)
             status = "Iteration_Budget_Spent"
         elif status not in SOLVED:
-            return {"ok": False, "status": status, "iterations": its, "problems": [f"not solved: {status}"]}
+            return failed_solve(status, its)
         x = onto_ball(_to_x(lay, prob, res["r"], res["R"], res["h"]), N)
-        poses = pose_sequence(x, N, prob.r0, prob.R0, prob.travel, turn)
-        r1, R1 = poses[0]
-        problems = check_pose(frame.camera, frame.position, frame.rotation, r1, R1, frame.positions[keep], margin,
-                              frame.max_travel, frame.max_turn)
         crit = np.full((lay.n_obj, N), np.nan)
         crit[keep if o.objective != "centroid" else slice(None)] = res["h"]
-        return {"ok": not problems, "status": status, "iterations": its, "problems": problems, "x": x,
-                "lam_g": _to_rows(lay, res["lam"], keep), "poses": poses, "criteria": crit, "margin": margin}
+        return self.checked(frame, keep, margin, x, _to_rows(lay, res["lam"], keep), crit, status, its)
 
 
 def _to_x(lay: NLPLayout, prob, r, R, h) -> np.ndarray:

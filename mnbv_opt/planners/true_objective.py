@@ -43,6 +43,13 @@ SOLVED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 ACTIVE = 1 - 1e-6
 
 
+def failed_solve(status: str, iterations: int = 0) -> dict:
+    """The answer of a solve that gave no pose: an exception's first line, or a solver's status word."""
+    if status.startswith("Exception: "):
+        return {"ok": False, "status": status.splitlines()[0], "iterations": iterations, "problems": []}
+    return {"ok": False, "status": status, "iterations": iterations, "problems": [f"not solved: {status}"]}
+
+
 def criterion_value(C: np.ndarray, criterion: str) -> np.ndarray:
     """The criterion of covariances C (k, 3, 3) in numpy: trace, determinant or largest eigenvalue."""
     if criterion == "trace":
@@ -173,7 +180,7 @@ class PosePlanner(Planner):
         try:
             B = prob.solver(solver)
         except (RuntimeError, OSError) as exc:  # e.g. a QP plugin missing from this CasADi build
-            return {"ok": False, "status": f"Exception: {exc}".splitlines()[0], "iterations": 0, "problems": []}
+            return failed_solve(f"Exception: {exc}")
         ins = B.ins
         p = self.parameters(prob, frame, keep, margin)
         ins["p"][:] = p
@@ -186,22 +193,28 @@ class PosePlanner(Planner):
             B()
             stats = B.stats()
         except RuntimeError as exc:
-            return {"ok": False, "status": f"Exception: {exc}".splitlines()[0], "iterations": 0, "problems": []}
+            return failed_solve(f"Exception: {exc}")
         status = str(stats.get("return_status", "unknown"))
         its = int(stats.get("iter_count", 0))
         x = onto_ball(B.outs["x"], prob.steps)
         # (sqpmethod's "success" flag can be False after a converged solve, "Solve_Succeeded": the status
         # word decides, and the pose is checked independently below)
         if not (status in SOLVED and np.all(np.isfinite(x))):
-            return {"ok": False, "status": status, "iterations": its, "problems": [f"not solved: {status}"]}
+            return failed_solve(status, its)
+        return self.checked(frame, keep, margin, x.copy(), B.outs["lam_g"].copy(),
+                            np.atleast_2d(np.array(prob.criteria(x, p))), status, its)
+
+    def checked(self, frame: Frame, keep: np.ndarray, margin: float, x: np.ndarray, lam_g: np.ndarray,
+                criteria: np.ndarray, status: str, iterations: int) -> dict:
+        """A solve's answer ``x`` (the NLP's layout) with its poses and the independent check of the
+        first (:func:`~mnbv_opt.planners.pose_nlp.check_pose`): the dict :meth:`solve` returns."""
         turn = frame.max_turn if frame.max_turn < math.pi else math.pi
-        poses = pose_sequence(x, prob.steps, frame.position, frame.rotation, frame.max_travel, turn)
+        poses = pose_sequence(x, self.options.steps, frame.position, frame.rotation, frame.max_travel, turn)
         r1, R1 = poses[0]
         problems = check_pose(frame.camera, frame.position, frame.rotation, r1, R1, frame.positions[keep], margin,
                               frame.max_travel, frame.max_turn)
-        crit = np.atleast_2d(np.array(prob.criteria(x, p)))
-        return {"ok": not problems, "status": status, "iterations": its, "problems": problems, "x": x.copy(),
-                "lam_g": B.outs["lam_g"].copy(), "poses": poses, "criteria": crit, "margin": margin}
+        return {"ok": not problems, "status": status, "iterations": iterations, "problems": problems, "x": x,
+                "lam_g": lam_g, "poses": poses, "criteria": criteria, "margin": margin}
 
     def solver_order(self) -> list[str]:
         """The solvers tried in turn: the options' first, then the others (:data:`SOLVERS`)."""
@@ -249,4 +262,4 @@ class PosePlanner(Planner):
                     end=end)
 
 
-__all__ = ["PoseOptions", "PosePlanner", "criterion_value"]
+__all__ = ["PoseOptions", "PosePlanner", "criterion_value", "failed_solve"]
