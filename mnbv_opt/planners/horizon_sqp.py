@@ -19,7 +19,7 @@ constraints of the single-shooting NLP (the rotation row is a monotone function 
 the two solve the same problem; the tests compare them.
 
 **The objective's derivatives, exact.** One compiled kernel per (camera, criterion, motion model, N)
-runs a target's Kalman chain along the poses (:func:`build_chain_kernel`, mapped over the targets).
+runs a target's Kalman chain along the poses (:func:`~mnbv_opt.planners.horizon_kernels.build_chain_kernel`, mapped over the targets).
 With the optimal gain the update's first variation is ``(I - K H) dU (I - K H)ᵀ + K dS Kᵀ``, so with
 ``A_m = (I - K_m H) F`` and ``ψ_ml = A_m ⋯ A_{l+1} K_l`` a change of frame l's observation covariance
 reaches frame j's position covariance as ``B_jl dS_l B_jlᵀ``, ``B_jl = H ψ_jl``: the gradients are
@@ -27,7 +27,7 @@ O(N²) products of 9 x 3 matrices instead of AD through the chain. The update is
 gains of a function linear in (U, S), so its second-order term is ``-dK N dKᵀ`` (dK the gain's first
 variation, N the innovation covariance); carried along the chain this gives the Hessian's coupling
 part ``-2 Σ_m Σ_d Y_m[:, d]ᵀ Z_m Y_m[:, d]`` with ``Y_m = Σ_l ψ_ml dS_l Ẽ_ml`` linear in the
-perturbations and ``Z_m`` a backward recursion (:func:`_objective_hessian`); the frames' local parts
+perturbations and ``Z_m`` a backward recursion (:func:`~mnbv_opt.planners.horizon_kernels.objective_hessian`); the frames' local parts
 (the observation covariance's own curvature in its pose) come from a small kernel, and the
 determinant's and largest eigenvalue's own curvature in P is added. The tests check all of it
 against finite differences. The field-of-view, travel and rotation rows have small kernels with
@@ -36,8 +36,8 @@ their exact Hessians.
 **The iteration.** A dense QP (DAQP through ``casadi.conic``; qpOASES when DAQP fails) in y, the
 epigraph steps δt_j (supremum) and an elastic slack per frame on its field-of-view rows (penalty ν,
 raised while the QP keeps a violation it could remove), on the rows that can bind within the trust
-box (:func:`_may_bind`). The Lagrangian's Hessian is made positive definite without changing it on
-the tangent space of the active rows (:func:`_convexified`), so the local convergence stays
+box (:func:`~mnbv_opt.planners.horizon_qp.may_bind`). The Lagrangian's Hessian is made positive definite without changing it on
+the tangent space of the active rows (:func:`~mnbv_opt.planners.horizon_qp.convexified`), so the local convergence stays
 quadratic. Globalization: an ℓ∞ trust box, a backtracking line search on the exact penalty merit
 ``f + ν · violation`` with a second-order correction of the field-of-view rows (their curvature in
 the rotation causes the Maratos effect) and a filter-like acceptance of feasible points that decrease
@@ -49,23 +49,17 @@ the planner may still use it (:class:`~mnbv_opt.planners.horizon.HorizonPlanner`
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import math
-import os
-import sys
-import threading
 from dataclasses import dataclass
 
-import casadi as ca
 import numpy as np
 
-from mnbv_opt.compiled import NLP_CFLAGS, NLP_CFLAGS_QUICK, Buffered, compiled, source_and_key
 from mnbv_opt.geometry import exp_so3, exp_so3_many, log_so3_small
 from mnbv_opt.model.camera import StereoCamera
 from mnbv_opt.model.filter import MotionModel
-from mnbv_opt.model.posterior import sx_kalman_gain_update, sx_observation_covariance
-from mnbv_opt.model.symbolic import sx_criterion, sx_fov_linear, sx_skew
+from mnbv_opt.planners.horizon_kernels import Kernels, chain, kernels, mapped, objective_hessian
+from mnbv_opt.planners.horizon_qp import active_rows, convexified, fov_rows, may_bind, solve_qp
 from mnbv_opt.planners.pose_nlp import MARGIN_PAD
 
 #: converged when the QP's scaled step is below this (max norm) and the constraints hold to FEAS_TOL
@@ -89,8 +83,6 @@ STALL_STEPS = 3
 STALL_RTOL = 1e-4
 #: iterations per solve
 MAX_ITER = 40
-#: the smallest eigenvalue the QP's Hessian is clipped to (scaled variables; the objective is of order one)
-MIN_EIG = 1e-6
 #: the first penalty of the merit and of the QP's elastic slacks (objective of order one per frame,
 #: field-of-view rows in metres); raised to 1.1 times the multipliers when they exceed it, and tenfold
 #: (once per iteration) when the QP keeps a slack, up to NU_MAX (a violation of 0.1 mm then costs one
@@ -101,228 +93,9 @@ NU_MAX = 1e4
 #: values are set by the rows); 1e-2 keeps DAQP's dual well conditioned (1e-6 made it return points
 #: off its rows, measured)
 TAU = 1e-2
-#: a QP solution off its rows or bounds by more than this is a failed QP
-QP_FEAS_TOL = 1e-9
 #: the QP's box on the scaled step (each pose moves by at most this many frames' limits per iteration)
 TRUST = 1.0
 TRUST_MIN = 1e-4
-
-
-def _local_rotation(R, w):
-    """``R Exp(w)`` to second order in w (``I + K + K²/2``): the derivatives at w = 0 up to the
-    second are those of the exact map, which is all the kernels evaluate."""
-    K = sx_skew(w)
-    return ca.mtimes(R, ca.SX.eye(3) + K + 0.5 * ca.mtimes(K, K))
-
-
-def build_chain_kernel(cam: StereoCamera, criterion: str, model: MotionModel, steps: int) -> ca.Function:
-    """One target's Kalman chain over the N frames of the horizon, with its closed-form derivatives.
-
-    Inputs: ``z`` (9), ``U`` (81) the prediction ``ẑ_{k+1|k}``, ``U_{k+1|k}`` (column-major); ``r``
-    (3 x N), ``R`` (9 x N) the poses; ``w`` (N) the weights ω_j of the criteria in the Lagrangian.
-
-    With ``A_m = (I - K_m H) F`` and ``ψ_ml = A_m ⋯ A_{l+1} K_l`` (9x3; ψ_ll = K_l, forward recursion
-    ``ψ_ml = A_m ψ_{m-1,l}``), everything the derivatives need is a piece of ψ (docs/planners.md):
-    ``B_jl = H ψ_jl`` (the first-order sensitivities), ``Q_ml = ψ_ml`` and ``E_ml = F[:3] ψ_{m-1,l}``
-    (the coupling's second-order term). Outputs: ``h`` (N) the criteria; ``Jh`` (N x 6N) their gradients
-    in the pose perturbations ``ξ_l = (δr_l, δθ_l)``; ``W`` (9 x N) ``W_l = Σ_j ω_j M_jl``,
-    ``M_jl = B_jlᵀ G_j B_jl``; ``x`` (3 x N) the predicted positions; ``psi`` (27 x N²) and ``Et``
-    (9 x N²) ψ_ml and ``Ẽ_ml = E_mlᵀ L_m⁻ᵀ`` (``Ẽ_mm = -L_m⁻ᵀ``, ``L_m L_mᵀ = H U_m⁻ Hᵀ + S_m``) at
-    column ``m N + l`` (zero for l > m); ``Z`` (81 x N) ``Z_m = Σ_{j>=m} ω_j Φ_jmᵀ Hᵀ G_j H Φ_jm``;
-    ``dS`` (54 x N) the observation covariances' derivatives in ξ_l; ``Hh`` (81 x N) the criterion's
-    Hessian in P_j (zero for the trace).
-    """
-    F, Wq = ca.sparsify(ca.DM(model.F)), ca.sparsify(ca.DM(model.W))  # (Kronecker products with I₃: mostly zeros)
-    N = steps
-    z0, Uv = ca.SX.sym("z", 9), ca.SX.sym("U", 81)
-    r, Rv, w = ca.SX.sym("r", 3, N), ca.SX.sym("R", 9, N), ca.SX.sym("w", N)
-    xi = ca.SX.sym("xi", 6)
-    P = ca.SX.sym("P", 3, 3)
-    hP = sx_criterion(P, criterion)
-    HhP, gP = ca.hessian(hP, ca.vec(P))
-    crit = ca.Function("crit", [P], [hP, ca.reshape(gP, 3, 3), HhP])
-    xs, rs, Rs = ca.SX.sym("x", 3), ca.SX.sym("rs", 3), ca.SX.sym("Rs", 3, 3)
-    Sxi = ca.vec(sx_observation_covariance(cam, xs, rs + xi[:3], _local_rotation(Rs, xi[3:])))
-    obs = ca.Function("obs", [xs, rs, Rs, xi], [Sxi, ca.jacobian(Sxi, xi)])
-    zero = ca.DM.zeros(6)
-    z, U = z0, ca.reshape(Uv, 9, 9)
-    K, A, G, Hh, dS, Lt, X, h = [], [], [], [], [], [], [], []
-    for j in range(N):
-        if j:
-            z = ca.mtimes(F, z)
-            U = ca.mtimes([F, U, F.T]) + Wq
-        X.append(z[:3])
-        Sv, dSj = obs(z[:3], r[:, j], ca.reshape(Rv[:, j], 3, 3), zero)
-        S = ca.reshape(Sv, 3, 3)
-        Nj = U[:3, :3] + S
-        Lt.append(ca.inv(_chol3((Nj + Nj.T) / 2)).T)
-        U, Kj = sx_kalman_gain_update(U, S)
-        K.append(Kj)
-        A.append(F - ca.mtimes(Kj, F[:3, :]))
-        hj, Gj, Hj = crit(U[:3, :3])
-        h.append(hj)
-        G.append(Gj)
-        Hh.append(Hj)
-        dS.append(dSj)
-    psi = {}
-    for m in range(N):
-        psi[m, m] = K[m]
-        for l in range(m):
-            psi[m, l] = ca.mtimes(A[m], psi[m - 1, l])
-    Jh = ca.SX.zeros(N, 6 * N)
-    Wl = [ca.SX.zeros(3, 3) for _ in range(N)]
-    for j in range(N):
-        for l in range(j + 1):
-            B = psi[j, l][:3, :]
-            M = ca.mtimes([B.T, G[j], B])
-            Jh[j, 6 * l: 6 * l + 6] = ca.mtimes(ca.vec(M).T, dS[l])
-            Wl[l] = Wl[l] + w[j] * M
-    z27, z9 = ca.SX.zeros(27, 1), ca.SX.zeros(9, 1)
-    psi_out, et_out = [], []
-    for m in range(N):
-        for l in range(N):
-            if l > m:
-                psi_out.append(z27)
-                et_out.append(z9)
-            else:
-                psi_out.append(ca.vec(psi[m, l]))
-                Et = -Lt[m] if l == m else ca.mtimes(ca.mtimes(F[:3, :], psi[m - 1, l]).T, Lt[m])
-                et_out.append(ca.vec(Et))
-    Z = [None] * N
-    Hm = ca.horzcat(ca.SX.eye(3), ca.SX.zeros(3, 6))
-    for m in range(N - 1, -1, -1):
-        Z[m] = w[m] * ca.mtimes([Hm.T, G[m], Hm])
-        if m < N - 1:
-            Z[m] = Z[m] + ca.mtimes([A[m + 1].T, Z[m + 1], A[m + 1]])
-    out = [ca.vertcat(*h), Jh, ca.horzcat(*[ca.vec(v) for v in Wl]), ca.horzcat(*X), ca.horzcat(*psi_out),
-           ca.horzcat(*et_out), ca.horzcat(*[ca.vec(v) for v in Z]), ca.horzcat(*[ca.vec(v) for v in dS]),
-           ca.horzcat(*[ca.vec(v) for v in Hh])]
-    return ca.Function(f"horizon_chain_{criterion}_{N}", [z0, Uv, r, Rv, w], [ca.densify(e) for e in out],
-                       ["z", "U", "r", "R", "w"], ["h", "Jh", "W", "x", "psi", "Et", "Z", "dS", "Hh"])
-
-
-def build_local_hessian_kernel(cam: StereoCamera) -> ca.Function:
-    """``(r, R, x, W) -> ∇²_ξ ⟨W, S(ξ)⟩`` (6x6) at ξ = 0, ``S(ξ)`` the observation covariance of x from
-    the perturbed pose ``(r + δr, R Exp(δθ))``: the Hessian's part that is local to a frame."""
-    xi = ca.SX.sym("xi", 6)
-    r, Rv, x, W = ca.SX.sym("r", 3), ca.SX.sym("R", 9), ca.SX.sym("x", 3), ca.SX.sym("W", 3, 3)
-    S = sx_observation_covariance(cam, x, r + xi[:3], _local_rotation(ca.reshape(Rv, 3, 3), xi[3:]))
-    Hb = ca.substitute(ca.hessian(ca.dot(ca.vec(W), ca.vec(S)), xi)[0], xi, ca.DM.zeros(6))
-    return ca.Function("horizon_local_hessian", [r, Rv, x, W], [ca.densify(Hb)], ["r", "R", "x", "W"], ["H"])
-
-
-def _chol3(A):
-    """The lower Cholesky factor of a 3x3 SPD SX matrix (closed form)."""
-    l11 = ca.sqrt(A[0, 0])
-    l21, l31 = A[1, 0] / l11, A[2, 0] / l11
-    l22 = ca.sqrt(A[1, 1] - l21 * l21)
-    l32 = (A[2, 1] - l31 * l21) / l22
-    l33 = ca.sqrt(A[2, 2] - l31 * l31 - l32 * l32)
-    z = 0
-    return ca.vertcat(ca.horzcat(l11, z, z), ca.horzcat(l21, l22, z), ca.horzcat(l31, l32, l33))
-
-
-def build_fov_kernel(cam: StereoCamera) -> ca.Function:
-    """One target at one frame: ``(r, R, x, mu, m) -> (g (5), J (5x6), H (6x6))``, g the five
-    field-of-view rows minus m at the perturbed pose, J and ``H = ∇²(muᵀ g)`` at ξ = 0."""
-    xi = ca.SX.sym("xi", 6)
-    r, R, x, mu, m = ca.SX.sym("r", 3), ca.SX.sym("R", 3, 3), ca.SX.sym("x", 3), ca.SX.sym("mu", 5), ca.SX.sym("m")
-    p = ca.mtimes(_local_rotation(R, xi[3:]).T, x - r - xi[:3])
-    g = sx_fov_linear(cam, p) - m
-    F = ca.Function("fov", [xi, r, R, x, mu, m], [g, ca.jacobian(g, xi), ca.hessian(ca.dot(mu, g), xi)[0]])
-    out = F(ca.DM.zeros(6), r, R, x, mu, m)
-    return ca.Function("horizon_fov", [r, R, x, mu, m], [ca.densify(e) for e in out])
-
-
-def build_limit_kernel() -> ca.Function:
-    """Consecutive poses: ``(r0, R0, r, R, lam, a, b) -> (g (2), J (2x12), H (12x12))`` with
-    ``g = (a ‖r - r0‖², b (3 - tr(R0ᵀ R)))`` at the perturbed poses (ξ0 first, then ξ), J and
-    ``H = ∇²(lamᵀ g)`` at ξ = 0."""
-    xi = ca.SX.sym("xi", 12)
-    r0, R0, r, R = ca.SX.sym("r0", 3), ca.SX.sym("R0", 3, 3), ca.SX.sym("r", 3), ca.SX.sym("R", 3, 3)
-    lam, a, b = ca.SX.sym("lam", 2), ca.SX.sym("a"), ca.SX.sym("b")
-    d = r + xi[6:9] - r0 - xi[:3]
-    Q = ca.mtimes(_local_rotation(R0, xi[3:6]).T, _local_rotation(R, xi[9:]))
-    g = ca.vertcat(a * ca.dot(d, d), b * (3 - ca.trace(Q)))
-    F = ca.Function("lim", [xi, r0, R0, r, R, lam, a, b], [g, ca.jacobian(g, xi), ca.hessian(ca.dot(lam, g), xi)[0]])
-    out = F(ca.DM.zeros(12), r0, R0, r, R, lam, a, b)
-    return ca.Function("horizon_limits", [r0, R0, r, R, lam, a, b], [ca.densify(e) for e in out])
-
-
-@dataclass
-class _Kernels:
-    chain: ca.Function
-    local: ca.Function
-    fov: ca.Function
-    limits: ca.Function
-
-
-_CACHE: dict = {}
-_MAPPED: dict = {}
-_LOCK = threading.Lock()
-#: the chain kernel's C code above this size compiles at -O0 (gcc's time at -O1 grows fast: 13 s for the
-#: 2 MB of N = 10, measured), and is not compiled above CHAIN_MAX_BYTES
-CHAIN_QUICK_BYTES = 3_000_000
-CHAIN_MAX_BYTES = 12_000_000
-
-
-def _compiled_chain(F: ca.Function) -> ca.Function:
-    code, _ = source_and_key(F, NLP_CFLAGS)
-    if len(code) > CHAIN_MAX_BYTES:
-        return F
-    return compiled(F, NLP_CFLAGS if len(code) <= CHAIN_QUICK_BYTES else NLP_CFLAGS_QUICK, max_bytes=CHAIN_MAX_BYTES)
-
-
-def kernels(cam: StereoCamera, criterion: str, model: MotionModel, steps: int) -> _Kernels:
-    """The compiled kernels, cached in the process (and their libraries on disk): the chain per
-    (camera, criterion, motion model, N), the others per camera."""
-    key = (cam, criterion, model, int(steps))
-    with _LOCK:
-        k = _CACHE.get(key)
-    if k is None:
-        parts = _CACHE.get(cam)
-        if parts is None:
-            parts = (compiled(build_local_hessian_kernel(cam)), compiled(build_fov_kernel(cam)),
-                     compiled(build_limit_kernel()))
-        k = _Kernels(_compiled_chain(build_chain_kernel(cam, criterion, model, steps)), *parts)
-        with _LOCK:
-            _CACHE[cam] = parts
-            k = _CACHE.setdefault(key, k)
-    return k
-
-
-def _mapped(F: ca.Function, k: int) -> Buffered:
-    key = (F, k)
-    with _LOCK:
-        B = _MAPPED.get(key)
-        if B is None:
-            B = _MAPPED[key] = Buffered(F.map(k, "serial") if k > 1 else F)
-        return B
-
-
-_QP: dict = {}
-
-
-#: the QP solvers: DAQP (dense dual active set, fast), qpOASES (primal active set with its
-#: degeneracy handling) when DAQP fails (cycling on degenerate rows, measured)
-QP_PLUGINS = {"daqp": {"daqp": {"primal_tol": 1e-10}}, "qpoases": {"printLevel": "none", "sparse": False}}
-
-
-def _qp(nv: int, nc: int, plugin: str = "daqp") -> Buffered:
-    """The cached dense QP solver of this size; qpOASES afresh every time (CasADi hot-starts it from
-    its previous call, which makes a plan depend on the ones before it at the 1e-9 level)."""
-    with _LOCK:
-        B = None if plugin == "qpoases" else _QP.get((nv, nc, plugin))
-        if B is None:  # (qpOASES is not stored: built afresh every time)
-            with _stdout_silenced():  # (qpOASES prints its licence banner on stdout when it sets up)
-                S = ca.conic("horizon_qp", plugin, {"h": ca.Sparsity.dense(nv, nv), "a": ca.Sparsity.dense(nc, nv)},
-                             {"error_on_fail": False, "print_time": False, **QP_PLUGINS[plugin]})
-                B = Buffered(S)
-                if plugin != "qpoases":
-                    _QP[(nv, nc, plugin)] = B
-            B.names = dict(zip(S.name_in(), range(S.n_in()), strict=True))
-            B.outnames = dict(zip(S.name_out(), range(S.n_out()), strict=True))
-        return B
 
 
 @dataclass(frozen=True)
@@ -363,58 +136,7 @@ class _Eval:
     __slots__ = ("h", "Jh", "chain", "om", "fg", "fJ", "fH", "lg", "lJ", "lH", "f", "t", "viol", "ok", "r", "Rv")
 
 
-def _chain(prob: HorizonProblem, K: _Kernels, r: np.ndarray, Rv: np.ndarray, om: np.ndarray) -> dict:
-    """The objective targets' chains along the poses (:func:`build_chain_kernel`, mapped over the
-    targets), unpacked into row-major arrays (target first)."""
-    k, N = prob.Zo.shape[0], prob.steps
-    C = _mapped(K.chain, k)
-    a = C.args
-    # (a mapped Function's inputs and outputs are the instances' side by side, each column-major)
-    a[0][:] = prob.Zo.ravel()
-    a[1][:] = np.transpose(prob.Uo, (0, 2, 1)).ravel()
-    a[2][:] = np.tile(r.ravel(), k)
-    a[3][:] = np.tile(Rv.ravel(), k)
-    a[4][:] = om.ravel()
-    res = C()
-
-    def cm(i, shape):  # output i, per target, as row-major matrices of ``shape`` (column-major in the buffer)
-        return np.swapaxes(res[i].reshape((k, -1) + shape[::-1]), -1, -2).copy()
-
-    return {"h": res[0].reshape(k, N).copy(), "Jh": res[1].reshape(k, 6 * N, N).transpose(0, 2, 1).copy(),
-            "W": cm(2, (3, 3)), "x": res[3].reshape(k, N, 3).copy(), "psi": cm(4, (9, 3)).reshape(k, N, N, 9, 3),
-            "Et": cm(5, (3, 3)).reshape(k, N, N, 3, 3), "Z": cm(6, (9, 9)), "dS": cm(7, (9, 6)), "Hh": cm(8, (9, 9))}
-
-
-def _objective_hessian(prob: HorizonProblem, K: _Kernels, e: _Eval) -> np.ndarray:
-    """``∇²_ξ Σ_ij ω_ij h_ij`` (6N x 6N) at the iterate, for the weights ω the chain was evaluated
-    with: the frames' local parts (the observation covariances' own curvature) plus the coupling
-    through the chain (module docstring), and for the determinant and the largest eigenvalue the
-    criterion's own curvature in P."""
-    ch = e.chain
-    k, N = prob.Zo.shape[0], prob.steps
-    dSm = np.swapaxes(ch["dS"].reshape(k, N, 3, 3, 6), 2, 3)  # dSm[t, l, a, b, c] = ∂S_ab/∂ξ_c
-    Hx = np.zeros((6 * N, 6 * N))
-    # the local parts: ∇²⟨W_l, S_l⟩ at each frame
-    loc = _mapped(K.local, k * N)
-    loc.args[0][:] = np.tile(e.r.ravel(), k)
-    loc.args[1][:] = np.tile(e.Rv.ravel(), k)
-    loc.args[2][:] = ch["x"].ravel()
-    loc.args[3][:] = np.swapaxes(ch["W"], -1, -2).ravel()
-    Hb = loc()[0].reshape(k, N, 6, 6).sum(0)
-    for l in range(N):
-        Hx[6 * l: 6 * l + 6, 6 * l: 6 * l + 6] = Hb[l]
-    # the coupling: -2 Σ_m Σ_d Y_m[:, d]ᵀ Z_m Y_m[:, d], Y_m = Σ_{l<=m} ψ_ml dS_l Ẽ_ml (9x3, linear in ξ)
-    T = np.einsum("tmlia,tlabc,tmlbd->tmdilc", ch["psi"], dSm, ch["Et"], optimize=True).reshape(k, N, 3, 9, 6 * N)
-    ZT = ch["Z"][:, :, None] @ T
-    Hx -= 2.0 * T.reshape(-1, 6 * N).T @ ZT.reshape(-1, 6 * N)
-    if prob.criterion != "trace":  # Σ_j ω_j ∇²h(P_j)[δP_j, δP_j], δP_j = Σ_l B_jl dS_l B_jlᵀ
-        B = ch["psi"][..., :3, :]
-        D = np.einsum("tjlab,tlbdc,tjled->tjealc", B, dSm, B, optimize=True).reshape(k, N, 9, 6 * N)  # (vec P: a + 3 e)
-        Hx += np.einsum("tj,tjqa,tjqp,tjpb->ab", e.om, D, ch["Hh"], D, optimize=True)
-    return 0.5 * (Hx + Hx.T)
-
-
-def _evaluate(prob: HorizonProblem, K: _Kernels, r: np.ndarray, R: np.ndarray, om: np.ndarray, mu: np.ndarray,
+def _evaluate(prob: HorizonProblem, K: Kernels, r: np.ndarray, R: np.ndarray, om: np.ndarray, mu: np.ndarray,
               lam: np.ndarray) -> _Eval:
     """The kernels at poses r (N, 3), R (N, 3, 3), with the Lagrangian's weights om (k, N) of the
     criteria, mu (N, n, 5) of the field-of-view rows and lam (N, 2) of the limit rows (for the Hessians)."""
@@ -423,9 +145,9 @@ def _evaluate(prob: HorizonProblem, K: _Kernels, r: np.ndarray, R: np.ndarray, o
     e.r = r
     e.om = om
     e.Rv = Rv = np.ascontiguousarray(R.transpose(0, 2, 1)).reshape(N, 9)  # column-major vec per pose
-    e.chain = ch = _chain(prob, K, r, Rv, om)
+    e.chain = ch = chain(prob, K, r, Rv, om)
     e.h, e.Jh = ch["h"], ch["Jh"]
-    V = _mapped(K.fov, N * n)
+    V = mapped(K.fov, N * n)
     V.args[0][:] = np.repeat(r, n, axis=0).ravel()
     V.args[1][:] = np.repeat(Rv, n, axis=0).ravel()
     V.args[2][:] = prob.X.reshape(N * n, 3).ravel()
@@ -436,7 +158,7 @@ def _evaluate(prob: HorizonProblem, K: _Kernels, r: np.ndarray, R: np.ndarray, o
     e.fg = V.res[0].reshape(N, n, 5).copy()
     e.fJ = V.res[1].reshape(N, n, 6, 5).transpose(0, 1, 3, 2).copy()
     e.fH = V.res[2].reshape(N, n, 6, 6).copy()
-    Lk = _mapped(K.limits, N)
+    Lk = mapped(K.limits, N)
     rp = np.vstack([prob.r0[None], r[:-1]])
     Rp = np.vstack([np.asarray(prob.R0).T.reshape(1, 9), Rv[:-1]])
     Lk.args[0][:] = rp.ravel()
@@ -469,130 +191,6 @@ def _evaluate(prob: HorizonProblem, K: _Kernels, r: np.ndarray, R: np.ndarray, o
         lv[:, 1] = -np.inf
     e.viol = np.concatenate([np.maximum(fv, 0.0), np.maximum(lv, 0.0).ravel()])
     return e
-
-
-def _active(rows_epi, om, mu, lam, has_turn: bool) -> np.ndarray:
-    """The QP rows whose multipliers (of the last QP, or the warm start) are nonzero, in the QP's row order."""
-    act = [om[i, j] > 0 for i, j in rows_epi]
-    act = np.r_[np.asarray(act, bool), (mu != 0).ravel(), (lam > 0).ravel()]
-    if not has_turn:
-        act[-2 * len(lam) + 1::2] = False
-    return act
-
-
-def _solve_qp(H, g, A, lba, uba, lbx, ubx, keep) -> tuple[bool, np.ndarray, np.ndarray]:
-    """The QP on the rows ``keep`` (DAQP, else qpOASES): ``(ok, x, lam_a)`` with the multipliers of
-    the dropped rows 0. A solution off any row (dropped ones included) or bound by more than
-    :data:`QP_FEAS_TOL` is a failure."""
-    Ak, lbk, ubk = A[keep], lba[keep], uba[keep]
-    d = np.zeros(len(g))
-    for plugin in QP_PLUGINS:
-        QP = _qp(len(g), len(Ak), plugin)
-        a, nm = QP.args, QP.names
-        a[nm["h"]][:] = H.ravel(order="F")
-        a[nm["g"]][:] = g
-        a[nm["a"]][:] = Ak.ravel(order="F")
-        a[nm["lba"]][:], a[nm["uba"]][:] = lbk, ubk
-        a[nm["lbx"]][:], a[nm["ubx"]][:] = lbx, ubx
-        a[nm["x0"]][:] = 0.0
-        if plugin == "qpoases":
-            with _stdout_silenced():  # (qpOASES prints its licence banner on stdout when it sets up)
-                QP()
-        else:
-            QP()
-        d = QP.res[QP.outnames["x"]].copy()
-        if not (QP.stats().get("success", False) and np.all(np.isfinite(d))):
-            continue
-        Ad = A @ d
-        if max(float((lba - Ad).max(initial=0.0)), float((Ad - uba).max(initial=0.0)), float((lbx - d).max()),
-               float((d - ubx).max())) <= QP_FEAS_TOL:
-            lam = np.zeros(len(A))
-            lam[keep] = QP.res[QP.outnames["lam_a"]]
-            return True, d, lam
-    return False, d, np.zeros(len(A))
-
-
-@contextlib.contextmanager
-def _stdout_silenced():
-    """File descriptor 1 pointed at /dev/null for the duration (C libraries' prints included)."""
-    sys.stdout.flush()
-    saved = os.dup(1)
-    try:
-        with open(os.devnull, "w") as null:
-            os.dup2(null.fileno(), 1)
-        yield
-    finally:
-        os.dup2(saved, 1)
-        os.close(saved)
-
-
-def _fov_rows(nc: int, n_epi: int, nfov: int) -> np.ndarray:
-    m = np.zeros(nc, bool)
-    m[n_epi: n_epi + nfov] = True
-    return m
-
-
-def _may_bind(A: np.ndarray, lba: np.ndarray, uba: np.ndarray, delta: float, ny: int, nt: int, n_epi: int,
-              N: int) -> np.ndarray:
-    """The QP rows that can be active somewhere in the trust box ``|y| <= delta`` (the others are
-    dropped from the QP: DAQP's set-up costs grow with the rows, and most field-of-view rows are far
-    from their bound). A field-of-view or limit row is kept when its bound is within
-    ``delta ‖a_y‖₁`` of its value at y = 0; an epigraph row (frame j's target i) when its largest value
-    over the box reaches the smallest largest-value of frame j's rows (else another target is the
-    frame's supremum everywhere in the box)."""
-    reach = delta * np.abs(A[:, :ny]).sum(1)
-    keep = np.ones(len(A), bool)
-    # rows g + a y >= lo (the field of view: lba finite, uba inf) and g + a y <= hi (limits, epigraph)
-    lo_rows = np.isfinite(lba) & ~np.isfinite(uba)
-    keep[lo_rows] = -lba[lo_rows] - reach[lo_rows] <= 1e-12  # (lba = -value at y = 0, before the slack)
-    hi_rows = np.isfinite(uba) & ~np.isfinite(lba)
-    hi_rows[:n_epi] = False
-    keep[hi_rows] = uba[hi_rows] - reach[hi_rows] <= 1e-12
-    keep[~np.isfinite(lba) & ~np.isfinite(uba)] = False
-    if n_epi:  # epigraph rows: value at 0 is -uba (t - s h), per frame
-        j = np.argmax(A[:n_epi, ny:ny + nt] != 0, axis=1)  # (each row's frame: its -1 on δt_j)
-        top = -uba[:n_epi] + reach[:n_epi]
-        bottom = -uba[:n_epi] - reach[:n_epi]
-        best = np.full(N, -np.inf)
-        np.maximum.at(best, j, bottom)
-        keep[:n_epi] = top >= best[j] - 1e-12
-    return keep
-
-
-def _is_pd(H: np.ndarray) -> bool:
-    try:
-        np.linalg.cholesky(H)
-    except np.linalg.LinAlgError:
-        return False
-    return True
-
-
-def _convexified(H: np.ndarray, A: np.ndarray, active: np.ndarray) -> np.ndarray:
-    """A positive definite stand-in for the Lagrangian's Hessian H that keeps its curvature on the
-    tangent space of the active rows: ``H + ρ Σ_active â âᵀ`` (â the rows normalized), which has the
-    same reduced Hessian and, when that is positive definite, is positive definite itself for ρ large
-    enough (Debreu's lemma); ρ is multiplied by 4 from ``max(10 |λ_min(H)|, 10 MIN_EIG)`` until it is
-    (three times at most), and what negative
-    curvature remains (none on the tangent space if the reduced Hessian is PD) is clipped to
-    :data:`MIN_EIG`. Near a solution the added term costs nothing: the step's component along the
-    active normals is the constraints' residual, of second order."""
-    H = 0.5 * (H + H.T)
-    I = np.eye(len(H)) * MIN_EIG
-    if _is_pd(H - I):
-        return H
-    if active.any():
-        Aa = A[active]
-        Aa = Aa / np.maximum(np.linalg.norm(Aa, axis=1), 1e-300)[:, None]
-        AtA = Aa.T @ Aa
-        rho = max(10.0 * abs(float(np.linalg.eigvalsh(H)[0])), 10.0 * MIN_EIG)
-        for _ in range(3):
-            Hr = H + rho * AtA
-            if _is_pd(Hr - I):
-                return Hr
-            rho *= 4.0
-        H = Hr
-    ev, Q = np.linalg.eigh(H)
-    return (Q * np.maximum(ev, MIN_EIG)) @ Q.T
 
 
 def _onto_limits(prob: HorizonProblem, r: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -701,7 +299,7 @@ def solve(prob: HorizonProblem, r: np.ndarray, R: np.ndarray, lam0: dict | None 
                 uba[row + 1] = np.inf
             row += 2
         # its Hessian: the Lagrangian's, exact, in the scaled variables (y, δt)
-        Hf = _objective_hessian(prob, K, e)
+        Hf = objective_hessian(prob, K, e)
         for l in range(N):
             b = slice(6 * l, 6 * l + 6)
             Hf[b, b] += e.fH[l].sum(0)
@@ -713,8 +311,8 @@ def solve(prob: HorizonProblem, r: np.ndarray, R: np.ndarray, lam0: dict | None 
         if not np.all(np.isfinite(Hq)):
             status = "Invalid_Number_Detected"
             break
-        Hq[:ny + nt, :ny + nt] = _convexified(Hq[:ny + nt, :ny + nt], A[:, :ny + nt],
-                                              _active(rows_epi, om, mu, lam, prob.turn < math.pi))
+        Hq[:ny + nt, :ny + nt] = convexified(Hq[:ny + nt, :ny + nt], A[:, :ny + nt],
+                                              active_rows(rows_epi, om, mu, lam, prob.turn < math.pi))
         grad = np.zeros(nv)
         if sup:
             grad[ny:ny + nt] = c
@@ -722,10 +320,10 @@ def solve(prob: HorizonProblem, r: np.ndarray, R: np.ndarray, lam0: dict | None 
             grad[:ny] = (weights(om)[:, :, None] * e.Jh).sum((0, 1)) * D
         grad[ny + nt:] = nu
         lbx[:ny], ubx[:ny] = -delta, delta
-        keep = _may_bind(A, lba, uba, delta, ny, nt, len(rows_epi), N)
+        keep = may_bind(A, lba, uba, delta, ny, nt, len(rows_epi), N)
         for _ in range(2):  # (ν raised once, up to NU_MAX, when the QP keeps an elastic slack: a violation)
             grad[ny + nt:] = nu
-            ok, d, lam_a = _solve_qp(Hq, grad, A, lba, uba, lbx, ubx, keep)
+            ok, d, lam_a = solve_qp(Hq, grad, A, lba, uba, lbx, ubx, keep)
             if not ok or d[ny + nt:].max(initial=0.0) <= 1e-12 or nu >= NU_MAX:
                 break
             nu *= 10.0
@@ -783,7 +381,7 @@ def solve(prob: HorizonProblem, r: np.ndarray, R: np.ndarray, lam0: dict | None 
                 res_fov = (e1.fg - e.fg - np.einsum("jiab,jb->jia", e.fJ, xi)).ravel()
                 lba_c = lba.copy()
                 lba_c[n_epi: n_epi + nfov] -= res_fov
-                okc, dc, _ = _solve_qp(Hq, grad, A, lba_c, uba, lbx, ubx, keep | _fov_rows(nc, n_epi, nfov))
+                okc, dc, _ = solve_qp(Hq, grad, A, lba_c, uba, lbx, ubx, keep | fov_rows(nc, n_epi, nfov))
                 if okc:
                     xc = (dc[:ny] * D).reshape(N, 6)
                     r2, R2 = _onto_limits(prob, r + xc[:, :3], R @ exp_so3_many(xc[:, 3:]))
@@ -816,5 +414,4 @@ def solve(prob: HorizonProblem, r: np.ndarray, R: np.ndarray, lam0: dict | None 
             "f": e.f, "f_start": f_start, "viol_start": viol_start}
 
 
-__all__ = ["HorizonProblem", "solve", "kernels", "build_chain_kernel", "build_local_hessian_kernel", "build_fov_kernel",
-           "build_limit_kernel", "STEP_TOL", "FEAS_TOL", "MAX_ITER"]
+__all__ = ["HorizonProblem", "solve", "STEP_TOL", "FEAS_TOL", "MAX_ITER", "STALL_RTOL"]

@@ -16,6 +16,8 @@ from mnbv_opt.geometry import exp_so3, rotation_angle
 from mnbv_opt.model.posterior import sx_horizon_covariances
 from mnbv_opt.model.symbolic import sx_criterion, sx_exp_so3
 from mnbv_opt.planners import PoseOptions, make_planner
+from mnbv_opt.planners import horizon_kernels as hk
+from mnbv_opt.planners import horizon_qp as hq
 from mnbv_opt.planners import horizon_sqp as hs
 from mnbv_opt.planners.horizon import _from_rows, _to_rows
 from mnbv_opt.planners.pose_nlp import NLPLayout
@@ -81,7 +83,7 @@ def test_objective_hessian_is_the_exact_second_derivative(criterion, N, targets)
     r, R = _poses_near(frame, N)
     om = np.random.default_rng(4).uniform(0.5, 1.5, (targets, N))
     e, K = _evaluate(prob, r, R, om)
-    H = hs._objective_hessian(prob, K, e)
+    H = hk.objective_hessian(prob, K, e)
     xi = ca.SX.sym("xi", 6 * N)
     poses = [(ca.DM(r[j]) + xi[6 * j: 6 * j + 3], ca.mtimes(ca.DM(R[j]), sx_exp_so3(xi[6 * j + 3: 6 * j + 6])))
              for j in range(N)]
@@ -175,7 +177,7 @@ def test_sqp_converges_quadratically_near_the_solution():
 
 # ------------------------------------------------------------------------------- pieces
 def test_rows_that_cannot_bind_are_dropped_without_changing_the_qp():
-    """The QP on the kept rows (:func:`~mnbv_opt.planners.horizon_sqp._may_bind`) and on all rows have
+    """The QP on the kept rows (:func:`~mnbv_opt.planners.horizon_qp.may_bind`) and on all rows have
     the same solution, and every dropped row holds at it."""
     rng = np.random.default_rng(3)
     ny, nt, N = 12, 2, 2
@@ -196,10 +198,10 @@ def test_rows_that_cannot_bind_are_dropped_without_changing_the_qp():
     delta = 0.5
     lbx = np.r_[np.full(ny, -delta), np.full(nt, -np.inf), np.zeros(N)]
     ubx = np.r_[np.full(ny, delta), np.full(nt, np.inf), np.full(N, np.inf)]
-    keep = hs._may_bind(A, lba, uba, delta, ny, nt, n_epi, N)
+    keep = hq.may_bind(A, lba, uba, delta, ny, nt, n_epi, N)
     assert 0 < keep.sum() < len(A)
-    ok_all, d_all, _ = hs._solve_qp(H, g, A, lba, uba, lbx, ubx, np.ones(len(A), bool))
-    ok, d, _ = hs._solve_qp(H, g, A, lba, uba, lbx, ubx, keep)
+    ok_all, d_all, _ = hq.solve_qp(H, g, A, lba, uba, lbx, ubx, np.ones(len(A), bool))
+    ok, d, _ = hq.solve_qp(H, g, A, lba, uba, lbx, ubx, keep)
     assert ok and ok_all
     np.testing.assert_allclose(d, d_all, atol=1e-8)
 
