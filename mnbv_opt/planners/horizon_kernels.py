@@ -119,6 +119,24 @@ def build_chain_kernel(cam: StereoCamera, criterion: str, model: MotionModel, st
                        ["z", "U", "r", "R", "w"], ["h", "Jh", "W", "x", "psi", "Et", "Z", "dS", "Hh"])
 
 
+def build_chain_values_kernel(cam: StereoCamera, criterion: str, model: MotionModel, steps: int) -> ca.Function:
+    """The criteria ``h`` (N) of one target's chain along the poses alone (:func:`build_chain_kernel`'s
+    first output, same inputs but the weights): the line search's trial points need nothing else."""
+    F, Wq = ca.sparsify(ca.DM(model.F)), ca.sparsify(ca.DM(model.W))
+    z0, Uv = ca.SX.sym("z", 9), ca.SX.sym("U", 81)
+    r, Rv = ca.SX.sym("r", 3, steps), ca.SX.sym("R", 9, steps)
+    z, U, h = z0, ca.reshape(Uv, 9, 9), []
+    for j in range(steps):
+        if j:
+            z = ca.mtimes(F, z)
+            U = ca.mtimes([F, U, F.T]) + Wq
+        S = sx_observation_covariance(cam, z[:3], r[:, j], ca.reshape(Rv[:, j], 3, 3))
+        U = sx_kalman_gain_update(U, S)[0]
+        h.append(sx_criterion(U[:3, :3], criterion))
+    return ca.Function(f"horizon_chain_values_{criterion}_{steps}", [z0, Uv, r, Rv], [ca.densify(ca.vertcat(*h))],
+                       ["z", "U", "r", "R"], ["h"])
+
+
 def build_local_hessian_kernel(cam: StereoCamera) -> ca.Function:
     """``(r, R, x, W) -> ∇²_ξ ⟨W, S(ξ)⟩`` (6x6) at ξ = 0, ``S(ξ)`` the observation covariance of x from
     the perturbed pose ``(r + δr, R Exp(δθ))``: the Hessian's part that is local to a frame."""
@@ -170,6 +188,7 @@ def build_limit_kernel() -> ca.Function:
 @dataclass
 class Kernels:
     chain: ca.Function
+    values: ca.Function
     local: ca.Function
     fov: ca.Function
     limits: ca.Function
@@ -202,7 +221,8 @@ def kernels(cam: StereoCamera, criterion: str, model: MotionModel, steps: int) -
         if parts is None:
             parts = (compiled(build_local_hessian_kernel(cam)), compiled(build_fov_kernel(cam)),
                      compiled(build_limit_kernel()))
-        k = Kernels(_compiled_chain(build_chain_kernel(cam, criterion, model, steps)), *parts)
+        k = Kernels(_compiled_chain(build_chain_kernel(cam, criterion, model, steps)),
+                    compiled(build_chain_values_kernel(cam, criterion, model, steps), NLP_CFLAGS), *parts)
         with _LOCK:
             _CACHE[cam] = parts
             k = _CACHE.setdefault(key, k)
@@ -242,6 +262,24 @@ def chain(prob, K: Kernels, r: np.ndarray, Rv: np.ndarray, om: np.ndarray) -> di
             "Et": cm(5, (3, 3)).reshape(k, N, N, 3, 3), "Z": cm(6, (9, 9)), "dS": cm(7, (9, 6)), "Hh": cm(8, (9, 9))}
 
 
+def chain_values(prob, K: Kernels, r: np.ndarray, Rv: np.ndarray) -> np.ndarray:
+    """The criteria (k, N) of the objective targets' chains along the poses (:func:`build_chain_values_kernel`)."""
+    k, N = prob.Zo.shape[0], prob.steps
+    C = mapped(K.values, k)
+    a = C.args
+    a[0][:] = prob.Zo.ravel()
+    a[1][:] = np.transpose(prob.Uo, (0, 2, 1)).ravel()
+    a[2][:] = np.tile(r.ravel(), k)
+    a[3][:] = np.tile(Rv.ravel(), k)
+    return C()[0].reshape(k, N).copy()
+
+
+def _lower_pairs(N: int) -> tuple[np.ndarray, np.ndarray]:
+    """The index pairs (m, l), l <= m < N, m-major."""
+    im, il = np.tril_indices(N)
+    return im, il
+
+
 def objective_hessian(prob, K: Kernels, e) -> np.ndarray:
     """``∇²_ξ Σ_ij ω_ij h_ij`` (6N x 6N) at the iterate ``e`` (the solver's evaluation: its chain, poses
     and weights), for the weights ω the chain was evaluated with: the frames' local parts (the observation covariances' own curvature) plus the coupling
@@ -260,10 +298,19 @@ def objective_hessian(prob, K: Kernels, e) -> np.ndarray:
     Hb = loc()[0].reshape(k, N, 6, 6).sum(0)
     for l in range(N):
         Hx[6 * l: 6 * l + 6, 6 * l: 6 * l + 6] = Hb[l]
-    # the coupling: -2 Σ_m Σ_d Y_m[:, d]ᵀ Z_m Y_m[:, d], Y_m = Σ_{l<=m} ψ_ml dS_l Ẽ_ml (9x3, linear in ξ)
-    T = np.einsum("tmlia,tlabc,tmlbd->tmdilc", ch["psi"], dSm, ch["Et"], optimize=True).reshape(k, N, 3, 9, 6 * N)
-    ZT = ch["Z"][:, :, None] @ T
-    Hx -= 2.0 * T.reshape(-1, 6 * N).T @ ZT.reshape(-1, 6 * N)
+    # the coupling: -2 Σ_m Σ_d Y_m[:, d]ᵀ Z_m Y_m[:, d], Y_m = Σ_{l<=m} ψ_ml dS_l Ẽ_ml (9x3, linear in ξ);
+    # T[t, m, l] = ψ_ml dS_l Ẽ_ml (as [d, i, c]) on the pairs l <= m only (the others are zero), and
+    # frame m's term touches the first m + 1 frames' block only
+    im, il = _lower_pairs(N)
+    P1 = ch["psi"][:, im, il] @ dSm[:, il].reshape(k, -1, 3, 18)  # [t, p, i, (b, c)]
+    Tp = np.swapaxes(P1.reshape(k, -1, 9, 3, 6), -1, -2) @ ch["Et"][:, im, il][:, :, None]  # [t, p, i, c, d]
+    T = np.zeros((k, N, N, 3, 9, 6))
+    T[:, im, il] = Tp.transpose(0, 1, 4, 2, 3)
+    for m in range(N):
+        c = 6 * (m + 1)
+        Tm = T[:, m, : m + 1].transpose(0, 2, 3, 1, 4).reshape(k, 3, 9, c)  # [t, d, i, (l, c)]
+        ZT = ch["Z"][:, m, None] @ Tm
+        Hx[:c, :c] -= 2.0 * Tm.reshape(-1, c).T @ ZT.reshape(-1, c)
     if prob.criterion != "trace":  # Σ_j ω_j ∇²h(P_j)[δP_j, δP_j], δP_j = Σ_l B_jl dS_l B_jlᵀ
         B = ch["psi"][..., :3, :]
         D = np.einsum("tjlab,tlbdc,tjled->tjealc", B, dSm, B, optimize=True).reshape(k, N, 9, 6 * N)  # (vec P: a + 3 e)
@@ -271,5 +318,6 @@ def objective_hessian(prob, K: Kernels, e) -> np.ndarray:
     return 0.5 * (Hx + Hx.T)
 
 
-__all__ = ["Kernels", "kernels", "mapped", "chain", "objective_hessian", "build_chain_kernel",
+__all__ = ["Kernels", "kernels", "mapped", "chain", "chain_values", "objective_hessian", "build_chain_kernel",
+           "build_chain_values_kernel",
            "build_local_hessian_kernel", "build_fov_kernel", "build_limit_kernel"]

@@ -55,10 +55,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mnbv_opt.geometry import exp_so3, exp_so3_many, log_so3_small
+from mnbv_opt.geometry import exp_so3_many
 from mnbv_opt.model.camera import StereoCamera
 from mnbv_opt.model.filter import MotionModel
-from mnbv_opt.planners.horizon_kernels import Kernels, chain, kernels, mapped, objective_hessian
+from mnbv_opt.planners.horizon_kernels import Kernels, chain, chain_values, kernels, mapped, objective_hessian
 from mnbv_opt.planners.horizon_qp import active_rows, convexified, fov_rows, may_bind, solve_qp
 from mnbv_opt.planners.pose_nlp import MARGIN_PAD
 
@@ -136,28 +136,35 @@ class _Eval:
     __slots__ = ("h", "Jh", "chain", "om", "fg", "fJ", "fH", "lg", "lJ", "lH", "f", "t", "viol", "ok", "r", "Rv")
 
 
-def _evaluate(prob: HorizonProblem, K: Kernels, r: np.ndarray, R: np.ndarray, om: np.ndarray, mu: np.ndarray,
-              lam: np.ndarray) -> _Eval:
+def _evaluate(prob: HorizonProblem, K: Kernels, r: np.ndarray, R: np.ndarray, om: np.ndarray | None = None,
+              mu: np.ndarray | None = None, lam: np.ndarray | None = None) -> _Eval:
     """The kernels at poses r (N, 3), R (N, 3, 3), with the Lagrangian's weights om (k, N) of the
-    criteria, mu (N, n, 5) of the field-of-view rows and lam (N, 2) of the limit rows (for the Hessians)."""
+    criteria, mu (N, n, 5) of the field-of-view rows and lam (N, 2) of the limit rows (for the Hessians).
+    Without weights (a trial point of the line search): the values alone (``h``, ``fg``, ``lg``, ``f``,
+    ``t``, ``viol``, ``ok``), from the chain's values kernel."""
     N, n = prob.steps, prob.X.shape[1]
+    full = om is not None
     e = _Eval()
     e.r = r
     e.om = om
     e.Rv = Rv = np.ascontiguousarray(R.transpose(0, 2, 1)).reshape(N, 9)  # column-major vec per pose
-    e.chain = ch = chain(prob, K, r, Rv, om)
-    e.h, e.Jh = ch["h"], ch["Jh"]
+    if full:
+        e.chain = ch = chain(prob, K, r, Rv, om)
+        e.h, e.Jh = ch["h"], ch["Jh"]
+    else:
+        e.h = chain_values(prob, K, r, Rv)
     V = mapped(K.fov, N * n)
     V.args[0][:] = np.repeat(r, n, axis=0).ravel()
     V.args[1][:] = np.repeat(Rv, n, axis=0).ravel()
     V.args[2][:] = prob.X.reshape(N * n, 3).ravel()
-    V.args[3][:] = mu.reshape(N * n, 5).ravel()
+    V.args[3][:] = 0.0 if mu is None else mu.reshape(N * n, 5).ravel()
     V.args[4][:] = prob.margin + MARGIN_PAD
     V()
     # (copies: the buffers are overwritten by the next call, e.g. the line search's)
     e.fg = V.res[0].reshape(N, n, 5).copy()
-    e.fJ = V.res[1].reshape(N, n, 6, 5).transpose(0, 1, 3, 2).copy()
-    e.fH = V.res[2].reshape(N, n, 6, 6).copy()
+    if full:
+        e.fJ = V.res[1].reshape(N, n, 6, 5).transpose(0, 1, 3, 2).copy()
+        e.fH = V.res[2].reshape(N, n, 6, 6).copy()
     Lk = mapped(K.limits, N)
     rp = np.vstack([prob.r0[None], r[:-1]])
     Rp = np.vstack([np.asarray(prob.R0).T.reshape(1, 9), Rv[:-1]])
@@ -165,14 +172,15 @@ def _evaluate(prob: HorizonProblem, K: Kernels, r: np.ndarray, R: np.ndarray, om
     Lk.args[1][:] = Rp.ravel()
     Lk.args[2][:] = r.ravel()
     Lk.args[3][:] = Rv.ravel()
-    Lk.args[4][:] = lam.ravel()
+    Lk.args[4][:] = 0.0 if lam is None else lam.ravel()
     Lk.args[5][:] = 1.0 / prob.travel**2
     Lk.args[6][:] = 1.0 / (4.0 * math.sin(0.5 * prob.turn) ** 2) if prob.turn < math.pi else 0.0  # (2 - 2 cos Θ)
     Lk()
     e.lg = Lk.res[0].reshape(N, 2).copy()
-    e.lJ = Lk.res[1].reshape(N, 12, 2).transpose(0, 2, 1).copy()
-    e.lH = Lk.res[2].reshape(N, 12, 12).copy()
-    e.ok = bool(np.all(np.isfinite(e.h)) and np.all(np.isfinite(e.Jh)) and np.all(np.isfinite(e.fg)))
+    if full:
+        e.lJ = Lk.res[1].reshape(N, 12, 2).transpose(0, 2, 1).copy()
+        e.lH = Lk.res[2].reshape(N, 12, 12).copy()
+    e.ok = bool(np.all(np.isfinite(e.h)) and np.all(np.isfinite(e.fg)) and (not full or np.all(np.isfinite(e.Jh))))
     sh = prob.scale * e.h
     c = prob.weights
     if prob.objective == "supremum":
@@ -196,16 +204,27 @@ def _evaluate(prob: HorizonProblem, K: Kernels, r: np.ndarray, R: np.ndarray, om
 def _onto_limits(prob: HorizonProblem, r: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The poses with every step pulled back onto its travel and rotation limits, frame by frame (the
     second-order correction of a trial step: the limit rows are the curved ones, and their projection
-    is exact and cheap)."""
+    is exact and cheap). A rotation ``Q = R_{j-1}ᵀ R_j`` by more than Θ (and less than π) becomes
+    ``Exp(Θ u)``, u the axis ``vee(Q - Qᵀ) / |vee(Q - Qᵀ)|`` (:func:`~mnbv_opt.geometry.log_so3_small`'s
+    direction), by Rodrigues' formula."""
     rp, Rp = prob.r0, prob.R0
+    L, turn = prob.travel, prob.turn
+    capped = turn < math.pi
+    if capped:
+        tr_min = 1.0 + 2.0 * math.cos(turn)
+        st, ct = math.sin(turn), 1.0 - math.cos(turn)
     for j in range(len(r)):
         d = r[j] - rp
         nd = math.sqrt(float(d @ d))
-        if nd > prob.travel:
-            r[j] = rp + d * (prob.travel / nd)
-        if prob.turn < math.pi and float(np.einsum("ab,ab->", Rp, R[j])) < 1.0 + 2.0 * math.cos(prob.turn):
-            w = log_so3_small(Rp.T @ R[j])
-            R[j] = Rp @ exp_so3(w * (prob.turn / math.sqrt(float(w @ w))))
+        if nd > L:
+            r[j] = rp + d * (L / nd)
+        if capped:
+            Q = Rp.T @ R[j]
+            if Q[0, 0] + Q[1, 1] + Q[2, 2] < tr_min:
+                u = np.array([Q[2, 1] - Q[1, 2], Q[0, 2] - Q[2, 0], Q[1, 0] - Q[0, 1]])
+                u /= math.sqrt(float(u @ u))
+                Ku = np.array([[0.0, -u[2], u[1]], [u[2], 0.0, -u[0]], [-u[1], u[0], 0.0]])
+                R[j] = Rp @ (np.eye(3) + st * Ku + ct * (Ku @ Ku))
         rp, Rp = r[j], R[j]
     return r, R
 
@@ -367,7 +386,7 @@ def solve(prob: HorizonProblem, r: np.ndarray, R: np.ndarray, lam0: dict | None 
             xi = (alpha * y * D).reshape(N, 6)
             r1, R1 = _onto_limits(prob, r + xi[:, :3], R @ exp_so3_many(xi[:, 3:]))
             om1, mu1, lam1 = om + alpha * (om_q - om), mu + alpha * (mu_q - mu), lam + alpha * (lam_q - lam)
-            e1 = _evaluate(prob, K, r1, R1, weights(om1), mu1, lam1)
+            e1 = _evaluate(prob, K, r1, R1)
             # the merit's Armijo test, or (a filter's second door: the Maratos effect of the curved
             # rows near a solution) a feasible point with the objective's own sufficient decrease
             if e1.ok and (e1.f + nu * e1.viol.sum() <= phi0 + 1e-4 * alpha * min(dirder, 0.0) + 1e-14 * abs(phi0) or
@@ -385,7 +404,7 @@ def solve(prob: HorizonProblem, r: np.ndarray, R: np.ndarray, lam0: dict | None 
                 if okc:
                     xc = (dc[:ny] * D).reshape(N, 6)
                     r2, R2 = _onto_limits(prob, r + xc[:, :3], R @ exp_so3_many(xc[:, 3:]))
-                    e2 = _evaluate(prob, K, r2, R2, weights(om_q), mu_q, lam_q)
+                    e2 = _evaluate(prob, K, r2, R2)
                     if e2.ok and e2.f + nu * e2.viol.sum() <= phi0 + 1e-4 * min(dirder, 0.0) + 1e-14 * abs(phi0):
                         accepted = (r2, R2, om_q, mu_q, lam_q, e2)
                         break
@@ -398,7 +417,11 @@ def solve(prob: HorizonProblem, r: np.ndarray, R: np.ndarray, lam0: dict | None 
             else:
                 status = "Search_Direction_Becomes_Too_Small"
             break
-        r, R, om, mu, lam, e = accepted
+        r, R, om, mu, lam, _ = accepted
+        e = _evaluate(prob, K, r, R, weights(om), mu, lam)  # (the derivatives at the accepted point)
+        if not e.ok:
+            status = "Invalid_Number_Detected"
+            break
         ymax = float(np.abs(y).max(initial=0.0))
         if alpha < 1.0:  # (shrunk to a little more than the step taken)
             delta = max(min(4.0 * alpha, 1.0) * ymax, TRUST_MIN)
