@@ -12,7 +12,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from mnbv_opt.geometry import exp_so3, rotation_angle
+from mnbv_opt.geometry import exp_so3, log_so3, rotation_angle
 from mnbv_opt.model.posterior import sx_horizon_covariances
 from mnbv_opt.model.symbolic import sx_criterion, sx_exp_so3
 from mnbv_opt.planners import PoseOptions, make_planner
@@ -69,6 +69,24 @@ def test_chain_kernel_matches_the_reference_chain_and_its_ad_gradient(criterion)
         h0, J0 = (np.array(v) for v in ref(np.zeros(6 * N)))
         np.testing.assert_allclose(e.h[t], h0.ravel(), rtol=1e-11)
         np.testing.assert_allclose(e.Jh[t], J0, rtol=1e-8, atol=1e-10 * np.abs(J0).max())
+
+
+@pytest.mark.parametrize("criterion", ["trace", "det", "max_eig"])
+def test_the_values_kernel_gives_the_full_evaluations_values(criterion):
+    """The line search's trial evaluation (the chain's values kernel, no weights) against the full
+    evaluation at the same poses: criteria, rows, objective and violations."""
+    frame, N = FRAMES[10 % len(FRAMES)], 4
+    for objective in ("supremum", "mean"):
+        prob = _problem(frame, N, criterion, objective)
+        r, R = _poses_near(frame, N, seed=3, scale=0.05)
+        full, K = _evaluate(prob, r, R, np.ones((2, N)))
+        trial = hs._evaluate(prob, K, r, R)
+        np.testing.assert_allclose(trial.h, full.h, rtol=1e-12)
+        np.testing.assert_array_equal(trial.fg, full.fg)
+        np.testing.assert_array_equal(trial.lg, full.lg)
+        assert trial.f == pytest.approx(full.f, rel=1e-12)
+        np.testing.assert_allclose(trial.viol, full.viol, rtol=0, atol=1e-15)
+        assert trial.ok and full.ok
 
 
 @pytest.mark.parametrize("criterion, N, targets", [("trace", 3, 2), ("det", 3, 2), ("max_eig", 3, 2), ("trace", 1, 1),
@@ -214,11 +232,20 @@ def test_the_projection_keeps_every_step_within_its_limits():
     R = np.array([frame.rotation @ exp_so3(w) for w in np.cumsum(rng.normal(size=(4, 3)) * 0.1, axis=0)])
     r2, R2 = hs._onto_limits(prob, r.copy(), R.copy())
     rp, Rp = frame.position, frame.rotation
+    turned = 0
     for j in range(4):
         assert np.linalg.norm(r2[j] - rp) <= prob.travel * (1 + 1e-12)
         assert rotation_angle(Rp, R2[j]) <= TURN * (1 + 1e-9)
         assert np.abs(R2[j].T @ R2[j] - np.eye(3)).max() <= 1e-12
+        assert np.linalg.det(R2[j]) == pytest.approx(1.0, abs=1e-12)
+        # a step beyond the limit is pulled back along its own geodesic, onto the limit
+        w, w2 = log_so3(Rp.T @ R[j]), log_so3(Rp.T @ R2[j])
+        if np.linalg.norm(w) > TURN:
+            turned += 1
+            assert np.linalg.norm(w2) == pytest.approx(TURN, rel=1e-9)
+            np.testing.assert_allclose(w2 / TURN, w / np.linalg.norm(w), atol=1e-9)
         rp, Rp = r2[j], R2[j]
+    assert turned  # (the instance exercises the rotation's projection)
 
 
 @pytest.mark.parametrize("objective", ["supremum", "mean", "centroid"])
