@@ -201,6 +201,63 @@ def _evaluate(prob: HorizonProblem, K: Kernels, r: np.ndarray, R: np.ndarray, om
     return e
 
 
+class _Rows:
+    """The QP's rows and where each block of the iterate goes: the epigraph rows ``s (h_ij + Jh_ij y) -
+    (t_j + δt_j) <= 0`` (frame-major, target i of frame j at row ``j k + i``; supremum only), then per
+    frame the field-of-view rows ``fov + J y + e_j >= 0`` (5 per kept target, with frame j's elastic
+    slack e_j), then per frame the travel and rotation rows ``limits + J y <= 1`` (frame j's row on
+    y_{j-1} and y_j; the rotation row is void without a rotation limit)."""
+
+    def __init__(self, N: int, n: int, k_epi: int, has_turn: bool):
+        self.N, self.n, self.k_epi, self.has_turn = N, n, k_epi, has_turn
+        ny, nt = 6 * N, N if k_epi else 0
+        self.n_epi, self.nfov = k_epi * N, 5 * n * N
+        f0, l0 = self.n_epi, self.n_epi + self.nfov
+        j = np.arange(N)
+        # field-of-view block of frame j: rows f0 + 5 n j + (0..5n), columns 6 j + (0..6)
+        self.fov_r = (f0 + 5 * n * j[:, None, None] + np.arange(5 * n)[None, :, None]) + 0 * np.arange(6)
+        self.fov_c = (6 * j[:, None, None] + np.arange(6)[None, None, :]) + 0 * np.arange(5 * n)[None, :, None]
+        self.slack_r, self.slack_c = f0 + np.arange(self.nfov), ny + nt + np.arange(self.nfov) // (5 * n)
+        # limit rows of frame j: rows l0 + 2 j + (0, 1), columns 6 (j - 1) + (0..12) (frame 0: its own 6)
+        self.lim_r = (l0 + 2 * j[:, None, None] + np.arange(2)[None, :, None]) + 0 * np.arange(12)
+        self.lim_c = 6 * (j[:, None, None] - 1) + np.arange(12)[None, None, :] + 0 * np.arange(2)[None, :, None]
+        self.lim_ok = self.lim_c >= 0
+        self.epi_c = ny + np.repeat(j, k_epi)
+
+    def fill(self, A: np.ndarray, lba: np.ndarray, uba: np.ndarray, e: _Eval, scale: float, D: np.ndarray) -> None:
+        """The rows at the iterate ``e``, scaled variables ``ξ = D y``."""
+        N, ny = self.N, 6 * self.N
+        f0, l0 = self.n_epi, self.n_epi + self.nfov
+        A[:] = 0.0
+        if self.k_epi:
+            ke = self.n_epi
+            A[:ke, :ny] = scale * e.Jh.transpose(1, 0, 2).reshape(ke, ny) * D
+            A[np.arange(ke), self.epi_c] = -1.0
+            lba[:ke] = -np.inf
+            uba[:ke] = np.repeat(e.t, self.k_epi) - scale * e.h.T.ravel()
+        A[self.fov_r, self.fov_c] = e.fJ.reshape(N, -1, 6) * D.reshape(N, 1, 6)
+        A[self.slack_r, self.slack_c] = 1.0
+        lba[f0:l0] = -e.fg.ravel()
+        uba[f0:l0] = np.inf
+        Dl = np.concatenate([np.zeros(6), D]).reshape(N + 1, 6)
+        Dl = np.concatenate([Dl[:-1], Dl[1:]], axis=1)  # (the 12 columns' scales of frame j's rows)
+        blk = e.lJ * Dl[:, None, :]
+        A[self.lim_r[self.lim_ok], self.lim_c[self.lim_ok]] = blk[self.lim_ok]
+        lba[l0:] = -np.inf
+        uba[l0:] = (1.0 - e.lg).ravel()
+        if not self.has_turn:
+            A[l0 + 1::2] = 0.0
+            uba[l0 + 1::2] = np.inf
+
+    def multipliers(self, lam_a: np.ndarray, k: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The QP's row multipliers as ``om`` (k, N), ``mu`` (N, n, 5) and ``lam`` (N, 2)."""
+        N, f0, l0 = self.N, self.n_epi, self.n_epi + self.nfov
+        om = np.zeros((k, N))
+        if self.k_epi:
+            om[:] = np.maximum(lam_a[:f0], 0.0).reshape(N, k).T
+        return om, np.minimum(lam_a[f0:l0], 0.0).reshape(N, n, 5), np.maximum(lam_a[l0:l0 + 2 * N], 0.0).reshape(N, 2)
+
+
 def _onto_limits(prob: HorizonProblem, r: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The poses with every step pulled back onto its travel and rotation limits, frame by frame (the
     second-order correction of a trial step: the limit rows are the curved ones, and their projection
@@ -269,6 +326,7 @@ def solve(prob: HorizonProblem, r: np.ndarray, R: np.ndarray, lam0: dict | None 
     A = np.zeros((nc, nv))
     Hq = np.zeros((nv, nv))
     lba, uba = np.zeros(nc), np.zeros(nc)
+    rows = _Rows(N, n, k if sup else 0, prob.turn < math.pi)
     lbx = np.r_[np.full(ny, -TRUST), np.full(nt, -np.inf), np.zeros(N)]
     ubx = np.r_[np.full(ny, TRUST), np.full(nt, np.inf), np.full(N, np.inf)]
     nu = NU0
@@ -292,31 +350,8 @@ def solve(prob: HorizonProblem, r: np.ndarray, R: np.ndarray, lam0: dict | None 
         e = _evaluate(prob, K, r, R, weights(om), mu, lam)
     f_start, viol_start = e.f, float(e.viol.max(initial=0.0))
     for its in range(1, max_iter + 1):  # noqa: B007 (the count is returned)
-        # ---- the QP at the iterate: its constraint rows
-        A[:] = 0.0
-        row = 0
-        for i, j in rows_epi:  # s (h + Jh y) - (t + δt) <= 0
-            A[row, :ny] = prob.scale * e.Jh[i, j] * D
-            A[row, ny + j] = -1.0
-            lba[row], uba[row] = -np.inf, e.t[j] - prob.scale * e.h[i, j]
-            row += 1
-        for j in range(N):  # fov + J y + e_j >= 0
-            blk = e.fJ[j].reshape(-1, 6) * D[6 * j: 6 * j + 6]
-            A[row: row + len(blk), 6 * j: 6 * j + 6] = blk
-            A[row: row + len(blk), ny + nt + j] = 1.0
-            lba[row: row + len(blk)] = -e.fg[j].ravel()
-            uba[row: row + len(blk)] = np.inf
-            row += len(blk)
-        for j in range(N):  # limits + J y <= 1
-            cols = slice(6 * (j - 1), 6 * j + 6) if j else slice(0, 6)
-            Jl = e.lJ[j] if j else e.lJ[j][:, 6:]
-            A[row: row + 2, cols] = Jl * D[cols]
-            lba[row: row + 2] = -np.inf
-            uba[row: row + 2] = 1.0 - e.lg[j]
-            if prob.turn >= math.pi:
-                A[row + 1] = 0.0
-                uba[row + 1] = np.inf
-            row += 2
+        # ---- the QP at the iterate: its constraint rows (layout: :class:`_Rows`)
+        rows.fill(A, lba, uba, e, prob.scale, D)
         # its Hessian: the Lagrangian's, exact, in the scaled variables (y, δt)
         Hf = objective_hessian(prob, K, e)
         for l in range(N):
@@ -351,17 +386,7 @@ def solve(prob: HorizonProblem, r: np.ndarray, R: np.ndarray, lam0: dict | None 
             break
         y = d[:ny]
         # the QP's multipliers, in the problem's layout (CasADi's sign: lam_a > 0 at an upper bound)
-        om_q = np.zeros((k, N))
-        row = 0
-        for i, j in rows_epi:
-            om_q[i, j] = max(lam_a[row], 0.0)
-            row += 1
-        mu_q = np.zeros((N, n, 5))
-        nk = 5 * n
-        for j in range(N):
-            mu_q[j] = np.minimum(lam_a[row: row + nk], 0.0).reshape(n, 5)
-            row += nk
-        lam_q = np.maximum(lam_a[row: row + 2 * N], 0.0).reshape(N, 2)
+        om_q, mu_q, lam_q = rows.multipliers(lam_a, k, n)
         # ---- the merit and the line search
         # (exact for the grouped l1 merit: ν above every frame's Σ|μ| and every limit row's λ)
         nu = max(nu, 1.1 * float(np.abs(mu_q).reshape(N, -1).sum(1).max(initial=0.0)),
