@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 
-from mnbv_opt.bench.suite import LOOP, SCALING_N, olympic_scenario, stats, synthetic_scenario
+from mnbv_opt.bench.suite import LOOP, SCALING_N, olympic_scenario, stats, synthetic_scenario, timed
 from mnbv_opt.geometry import fov_slack_min
 from mnbv_opt.model.filter import filter_bank, initialize, predict, update
 from mnbv_opt.model.objectives import objective_prior
@@ -95,6 +95,31 @@ def _summary(T: dict) -> dict:
     return out
 
 
+def ours_frame(scn, objective: str, state, X_true, flow=None):
+    """The composed frame of :func:`_frame_states` (the same public calls, in the same order) once,
+    from a saved state ``(r, R, predicted filters, flow Δt or None)`` with the true targets ``X_true``
+    (n, 3) of that frame: the reference the peers are checked against. ``flow``: the flow's options
+    (default ``LOOP.flow``). Returns ``(next state, the flow's Realization, the view)``; the next state
+    is what :func:`_frame_states` carries to the next frame."""
+    from mnbv_opt.realize.flow import realize_flow
+
+    flow = LOOP.flow if flow is None else flow
+    r, R, pred, dt_flow = state
+    cam, L = scn.camera, scn.max_travel
+    y, S, vis, _ = observe(cam, r, R, X_true)
+    _, pred = filter_bank(scn.motion_model, pred.x.shape[0]).step(pred, y, S, vis)
+    Xp, Cp = pred.x[:, :3], pred.P[:, :3, :3]
+    prior = objective_prior(objective, Xp, Cp)
+    p_start = R.T @ (prior.position - r)
+    view = next_best_view(cam, prior.covariance, p_start, R, L, scn.planner_options.criterion,
+                          tol=LOOP.nbv_tol).position
+    spec = _realization_spec(scn, r, R, Xp, Cp, prior.position, view)
+    res = realize_flow(spec, flow, max_travel=L, dt0=flow.dt0 if dt_flow is None else max(dt_flow, flow.dt0))
+    if res.success:
+        r, R, dt_flow = res.position, res.rotation, res.extra["dt"]
+    return (r, R, pred, dt_flow), res, view
+
+
 def _peer_frame(scn, objective: str, k: int, state, X) -> dict:
     """Frame k from a saved state with the NumPy peers: the numpy filter (:func:`~mnbv_opt.model.filter.update`,
     :func:`~mnbv_opt.model.filter.predict`), :func:`~mnbv_opt.bench.peers.numpy_next_best_view` and
@@ -122,6 +147,52 @@ def _peer_frame(scn, objective: str, k: int, state, X) -> dict:
     t6 = clock()
     return {"observe": t1 - t0, "filter": t2 - t1, "objective": t3 - t2, "nbv": t4 - t3, "realize_setup": t5 - t4,
             "flow": t6 - t5, "total": t6 - t0, "flow_steps": res.iterations}
+
+
+def _numba_peer(scn, objective: str, saved: dict, X, T: dict, reps: int) -> dict:
+    """The Numba peer (:mod:`mnbv_opt.bench.peers.numba_frame`) against the composed frame, both from the
+    same saved states (the frames of ``saved``) and each call timed ``reps`` times after a warm-up:
+    ``numba`` the peer's call from Python, ``numba_kernel`` its ``@njit`` call alone, ``ours`` the composed
+    frame from the state (:func:`ours_frame`), ``ours_in_loop`` the composed frame's own time at those
+    frames (``T``); stats over the frames of each frame's median. ``ratio``: the median over the frames of
+    the peer's time over ours (below 1: the peer is faster). The answers are compared on every frame:
+    the largest differences of the camera position (m) and rotation entries, and whether the flow took
+    the same steps. ``{"skipped": ...}`` without numba."""
+    from mnbv_opt.bench.peers.numba_frame import SKIP_REASON, NumbaFrame, numba_available
+
+    if not numba_available():
+        return {"skipped": SKIP_REASON}
+    peer = NumbaFrame(scn, objective, LOOP.flow, LOOP.nbv_tol)
+    ks = sorted(saved)
+    t0 = time.perf_counter()
+    peer(saved[ks[0]], X[ks[0]])  # compiles the kernels (or loads them from numba's cache)
+    first = time.perf_counter() - t0
+    theirs, kernel, ours, dr, dR, same = [], [], [], 0.0, 0.0, True
+    for k in ks:
+        state = saved[k]
+        kern = []
+
+        def call(state=state, k=k, kern=kern):
+            out = peer(state, X[k])
+            kern.append(out.seconds)
+            return out
+
+        t_peer, out = timed(call, reps, warmup=1)
+        t_ours, (nxt, res, _) = timed(lambda state=state, k=k: ours_frame(scn, objective, state, X[k]), reps, warmup=1)
+        theirs.append(t_peer["median"])
+        kernel.append(float(np.median(kern[-reps:])))
+        ours.append(t_ours["median"])
+        dr = max(dr, float(np.max(np.abs(out.position - nxt[0]))))
+        dR = max(dR, float(np.max(np.abs(out.rotation - nxt[1]))))
+        same = same and (out.iterations, out.accepted, out.status) == (res.iterations, res.extra["accepted"], res.status)
+    return {
+        "peer": "mnbv_opt.bench.peers.numba_frame (the frame in @numba.njit: same stages, step rules and stops)",
+        "frames": ks, "reps_per_frame": reps, "first_call_s": first,
+        "numba": stats(theirs), "numba_kernel": stats(kernel), "ours": stats(ours),
+        "ours_in_loop": stats([T["total"][k - 1] for k in ks]),
+        "ratio": float(np.median(np.array(theirs) / np.array(ours))),
+        "max_position_difference_m": dr, "max_rotation_difference": dR, "same_flow_steps": bool(same),
+    }
 
 
 def _simulate_frames(scn, objectives, runs: int, frames: int) -> dict:
@@ -154,7 +225,8 @@ def bench_frame(quick: bool = False) -> dict:
     :class:`~mnbv_opt.model.filter.FilterBank`), objective, next best view (public call, the simulation's
     tolerance), realization set-up (margin, spec) and the barrier flow up to the frame's travel limit.
     ``numpy_peer``: the composed frame with the NumPy peers, at a few frames of the same run from the
-    same saved states (same problems), with ``speedup`` = the peer's median over ours on those frames."""
+    same saved states (same problems), with ``speedup`` = the peer's median over ours on those frames;
+    ``numba_peer``: the frame written by hand in Numba from the same states (:func:`_numba_peer`)."""
     scn = olympic_scenario()
     frames = 40 if quick else scn.frames
     out = {"scenario": "problems/olympic_rings.toml", "targets": scn.n}
@@ -175,6 +247,7 @@ def bench_frame(quick: bool = False) -> dict:
         "speedup": float(np.median(np.array(theirs) / np.array(ours))),
         "flow_steps": [p["flow_steps"] for p in peer],
     }
+    out["numba_peer"] = _numba_peer(scn, "supremum", saved, X, T, 3 if quick else 20)
     return out
 
 
@@ -195,17 +268,20 @@ def bench_scaling(quick: bool = False, ns=SCALING_N) -> dict:
     with its stage profile, the composed frame per stage, and the ``normalized`` frame: the composed
     frame's stages with the flow at :data:`REFERENCE_STEPS` steps (median cost per step times that),
     which takes out how many steps each scenario's flow happens to need; a line ``a + b n`` fitted
-    to each (the linearity target uses the normalized frame)."""
+    to each (the linearity target uses the normalized frame); ``numba_peer``: the Numba frame against
+    the composed frame from the same saved states, per n (:func:`_numba_peer`)."""
     frames = 8 if quick else 60
     out = {"n": list(ns), "frames": frames, "simulate_run": {}, "composed": {}, "normalized": {},
-           "reference_steps": REFERENCE_STEPS}
+           "reference_steps": REFERENCE_STEPS, "numba_peer": {}}
+    peers_at = (3, 5) if quick else tuple(np.linspace(5, frames - 5, 6).astype(int).tolist())
     for n in ns:
         scn = synthetic_scenario(n)
         simulate_run(scn, "supremum", 0, frames=4)  # build the graphs of this n
         out["simulate_run"][str(n)] = _simulate_frames(scn, ("supremum",), 1, frames)
         _frame_states(scn, "supremum", 4)
-        T, _ = _frame_states(scn, "supremum", frames)
+        T, saved = _frame_states(scn, "supremum", frames, peers_at=peers_at)
         c = out["composed"][str(n)] = _summary(T)
+        out["numba_peer"][str(n)] = _numba_peer(scn, "supremum", saved, scn.truth(frames), T, 3 if quick else 10)
         fixed = sum(c[k]["median"] for k in ("observe", "filter", "objective", "nbv", "realize_setup"))
         out["normalized"][str(n)] = fixed + REFERENCE_STEPS * c["flow_per_step"]["median"]
     out["fit_simulate_run"] = _linear_fit(ns, [out["simulate_run"][str(n)]["per_frame"]["median"] for n in ns])

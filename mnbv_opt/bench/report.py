@@ -182,6 +182,12 @@ def format_report(res: dict) -> str:
         rows.append(["frame, 5 targets (composed)", *_ms(c["total"]), f"{c['frames']} frames, per frame"])
         p = fr["numpy_peer"]
         rows.append(["frame, NumPy peer", *_ms(p["total"]), f"{len(p['frames'])} frames, {p['speedup']:.0f}x slower"])
+        nb = fr.get("numba_peer")
+        if nb and "skipped" in nb:
+            rows.append(["frame, Numba peer", "skipped", "", nb["skipped"]])
+        elif nb:
+            rows.append(["frame, Numba peer", *_ms(nb["numba"]), f"{len(nb['frames'])} frames from the same states, "
+                         f"{nb['ratio']:.2f}x ours ({fmt_time(nb['ours']['median'])})"])
     mc = res.get("monte_carlo")
     if mc:
         for w in (1, 2):
@@ -230,6 +236,21 @@ def format_report(res: dict) -> str:
             f = sc[f"fit_{key}"]
             lines.append(f"  fit {key}: {fmt_time(f['intercept_s'])} + n x {fmt_time(f['per_target_s'])}, "
                          f"largest relative residual {100 * f['max_rel_residual']:.0f}%")
+        nbs = sc.get("numba_peer") or {}
+        if nbs:
+            lines += ["", "The frame written by hand in Numba (same saved states; median, p10 - p90 over the frames)"]
+            rows = []
+            for n in sc["n"]:
+                d = nbs.get(str(n))
+                if d is None:
+                    continue
+                if "skipped" in d:
+                    rows.append([str(n), "skipped", "", "", "", d["skipped"]])
+                    continue
+                rows.append([str(n), *_ms(d["numba"]), fmt_time(d["ours"]["median"]), f"{d['ratio']:.2f}x",
+                             f"{len(d['frames'])} frames, |dr| {d['max_position_difference_m']:.0e} m, "
+                             f"|dR| {d['max_rotation_difference']:.0e}, same steps: {d['same_flow_steps']}"])
+            lines += _rows_table(rows, ["n", "Numba frame", "p10 - p90", "ours (same states)", "ratio", "agreement"])
 
     pe = res.get("peers")
     if pe:
@@ -257,6 +278,13 @@ def format_report(res: dict) -> str:
             p = fr["numpy_peer"]
             rows.append(["NumPy frame", fmt_time(p["total"]["median"]), f"frame {fmt_time(p['ours_on_these_frames']['median'])}",
                          f"{p['speedup']:.0f}x", f"same {len(p['frames'])} frames and states"])
+            nb = fr.get("numba_peer")
+            if nb and "skipped" in nb:
+                rows.append(["Numba frame", "skipped", "", "", nb["skipped"]])
+            elif nb:
+                rows.append(["Numba frame", fmt_time(nb["numba"]["median"]), f"frame {fmt_time(nb['ours']['median'])}",
+                             f"{nb['ratio']:.2f}x", f"same {len(nb['frames'])} frames and states, |dr| "
+                             f"{nb['max_position_difference_m']:.0e} m, same steps: {nb['same_flow_steps']}"])
         lines += _rows_table(rows, ["peer", "peer time", "ours", "ratio", "agreement"])
 
     po = res.get("pose_planners")
