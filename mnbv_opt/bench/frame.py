@@ -99,8 +99,8 @@ def ours_frame(scn, objective: str, state, X_true, flow=None):
     """The composed frame of :func:`_frame_states` (the same public calls, in the same order) once,
     from a saved state ``(r, R, predicted filters, flow Δt or None)`` with the true targets ``X_true``
     (n, 3) of that frame: the reference the peers are checked against. ``flow``: the flow's options
-    (default ``LOOP.flow``). Returns ``(next state, the flow's Realization, the view)``; the next state
-    is what :func:`_frame_states` carries to the next frame."""
+    (default ``LOOP.flow``). Returns ``(next state, the flow's Realization, the NBVResult)``; the next
+    state is what :func:`_frame_states` carries to the next frame."""
     from mnbv_opt.realize.flow import realize_flow
 
     flow = LOOP.flow if flow is None else flow
@@ -111,13 +111,12 @@ def ours_frame(scn, objective: str, state, X_true, flow=None):
     Xp, Cp = pred.x[:, :3], pred.P[:, :3, :3]
     prior = objective_prior(objective, Xp, Cp)
     p_start = R.T @ (prior.position - r)
-    view = next_best_view(cam, prior.covariance, p_start, R, L, scn.planner_options.criterion,
-                          tol=LOOP.nbv_tol).position
-    spec = _realization_spec(scn, r, R, Xp, Cp, prior.position, view)
+    nbv = next_best_view(cam, prior.covariance, p_start, R, L, scn.planner_options.criterion, tol=LOOP.nbv_tol)
+    spec = _realization_spec(scn, r, R, Xp, Cp, prior.position, nbv.position)
     res = realize_flow(spec, flow, max_travel=L, dt0=flow.dt0 if dt_flow is None else max(dt_flow, flow.dt0))
     if res.success:
         r, R, dt_flow = res.position, res.rotation, res.extra["dt"]
-    return (r, R, pred, dt_flow), res, view
+    return (r, R, pred, dt_flow), res, nbv
 
 
 def _peer_frame(scn, objective: str, k: int, state, X) -> dict:
