@@ -21,7 +21,9 @@ The peers (:mod:`mnbv_opt.bench.peers`, scipy, pymanopt) solve the same instance
 tolerance: the NumPy next best view takes the same RK4 steps to the same step-doubling tolerance;
 the NumPy barrier flow takes the same controlled steps with the same stop rules (checked: the same
 number of steps); SLSQP solves the realization NLP to ``ftol`` 1e-12 (ψ below 1e-15 m² like Ipopt);
-pymanopt's steepest descent on ψ̂ runs until it reaches the barrier flow's final ψ̂.
+pymanopt's steepest descent on ψ̂ runs until it reaches the barrier flow's final ψ̂. The frame's Numba
+peer (:mod:`mnbv_opt.bench.peers.numba_frame`, needs numba) runs the same frame from the same saved
+states as the composed frame, with the same stages, step rules and stops (checked: the same flow steps).
 """
 
 from __future__ import annotations

@@ -7,7 +7,10 @@ they reach the same answers (an independent computation of the same method).
 - :func:`numpy_next_best_view` (:mod:`.numpy_nbv`): Proposition 3.1's gradient, RK4 on the arclength flow;
 - :func:`numpy_realize_flow` (:mod:`.numpy_flow`): the barrier flow with the analytic gradients (21)-(25);
 - :func:`pymanopt_realize` (:mod:`.pymanopt_flow`): steepest descent on ψ̂ over R³ × SO(3) (needs pymanopt);
-- :func:`slsqp_check` (:mod:`.slsqp`): SciPy's SLSQP on the realization NLP, an independent check of Ipopt's answer.
+- :func:`slsqp_check` (:mod:`.slsqp`): SciPy's SLSQP on the realization NLP, an independent check of Ipopt's answer;
+- :mod:`.numba_frame`: the whole frame (observe, filter, objective, next best view, margin, barrier flow) as
+  ``@numba.njit`` kernels with the package's step rules (needs numba; not imported here, so that importing
+  the peers does not import numba: ``from mnbv_opt.bench.peers.numba_frame import NumbaFrame``).
 """
 
 from mnbv_opt.bench.peers.numpy_flow import numpy_realize_flow

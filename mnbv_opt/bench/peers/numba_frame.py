@@ -148,9 +148,21 @@ def _max_eig_sym3(C):
 # ------------------------------------------------------------------------------------ 1. observe
 @_njit
 def _observe(cam, r, R, X, y, S, vis, slack):
-    """Stereo observation of the true targets X (n, 3) from (r, R) into y (n, 3), S (n, 3, 3),
-    vis (n,) and slack (n,): mirrors :func:`mnbv_opt.model.observe.observe_numpy` (and the compiled
-    :func:`mnbv_opt.model.symbolic.sx_observe`), the placeholders 0 and I for an unobserved target."""
+    """Stereo observation of the true targets; mirrors :func:`mnbv_opt.model.observe.observe_numpy` and
+    the compiled :func:`mnbv_opt.model.symbolic.sx_observe` (what :func:`~mnbv_opt.model.observe.observe` calls).
+
+    Parameters
+    ----------
+    cam : tuple
+        ``(focal px, baseline m, width px, pixel sigma px)``.
+    r, R : ndarray
+        The camera pose, (3,) and (3, 3).
+    X : ndarray
+        (n, 3) true world positions.
+    y, S, vis, slack : ndarray
+        Outputs, written in place: observations (n, 3), covariances (9) (n, 3, 3), observed (n,) bool,
+        smallest signed slack of (14) (n,); an unobserved target gets the placeholders 0 and I.
+    """
     f, b, w, sigma = cam
     for i in range(X.shape[0]):
         qx, qy, qz = _rt(R, X[i, 0] - r[0], X[i, 1] - r[1], X[i, 2] - r[2])
@@ -190,11 +202,25 @@ def _observe(cam, r, R, X, y, S, vis, slack):
 # ------------------------------------------------------------------------------------- 2. filter
 @_njit
 def _filter_step(x, P, y, S, vis, F1, W, xu, Pu, xp, Pp):
-    """Update (3c)-(3e) of the observed targets and prediction (3a)-(3b) of all: mirrors the kernel
-    of :class:`mnbv_opt.model.filter.FilterBank` (``_sx_update``: the Joseph form of
+    """Update (3c)-(3e) of the observed targets and prediction (3a)-(3b) of all; mirrors
+    :meth:`mnbv_opt.model.filter.FilterBank.step` (its kernel ``_sx_update``: the Joseph form of
     :func:`~mnbv_opt.model.filter.update` with the adjugate inverse of the symmetrized ``H U Hᵀ + Σ``;
-    ``_sx_predict``). ``F = F₁ ⊗ I₃`` (state ``[x, ẋ, ẍ]`` per axis block), so ``(F A)[3a+c, j] =
-    Σ_b F₁[a, b] A[3b+c, j]``; ``W`` is the 9x9 process noise."""
+    then ``_sx_predict``).
+
+    Parameters
+    ----------
+    x, P : ndarray
+        The predicted filters, (n, 9) and (n, 9, 9).
+    y, S, vis : ndarray
+        The observations of :func:`_observe`.
+    F1 : ndarray
+        (3, 3) per-axis transition block: ``F = F₁ ⊗ I₃`` (state ``[x, ẋ, ẍ]`` per axis block), so
+        ``(F A)[3a+c, j] = Σ_b F₁[a, b] A[3b+c, j]`` (three products instead of nine).
+    W : ndarray
+        (9, 9) process noise.
+    xu, Pu, xp, Pp : ndarray
+        Outputs, written in place: the updated and the predicted filters.
+    """
     K = np.empty((9, 3))
     Y = np.empty((9, 9))
     T = np.empty((9, 9))
@@ -320,10 +346,38 @@ def _rk4_path(cam, A, p0, L, steps, eps):
 
 @_njit
 def _next_best_view(cam, Aw, R, p0, L, tol, max_steps):
-    """The relative next best view of the trace criterion: mirrors :meth:`NBVPlanner.solve_world
-    <mnbv_opt.model.relative.NBVPlanner.solve_world>` (camera-frame prior ``Rᵀ A R``, the pair of 4
-    and 8 RK4 steps with the Richardson estimate, refinement to the step count the N⁻⁴ model asks
-    for). Returns ``(p_o, steps, ok)``; ok False where the package raises ``SolverError``."""
+    """The relative next best view of the trace criterion; mirrors :meth:`NBVPlanner.solve_world
+    <mnbv_opt.model.relative.NBVPlanner.solve_world>` (what :func:`~mnbv_opt.model.relative.next_best_view`
+    calls): the camera-frame prior ``Rᵀ A R``, the pair of 4 and 8 RK4 steps with the Richardson
+    estimate ``|p_8 - p_4| / 15``, then the step count the N⁻⁴ error model asks for (a power of two,
+    at least twice the last) until the estimate is below ``tol``.
+
+    Parameters
+    ----------
+    cam : tuple
+        As for :func:`_observe`.
+    Aw : ndarray
+        (3, 3) world prior covariance of the objective.
+    R : ndarray
+        (3, 3) camera rotation.
+    p0 : ndarray
+        (3,) the objective's current relative position, z > 0.
+    L : float
+        The path-length budget (m).
+    tol : float
+        Accuracy of the endpoint (m).
+    max_steps : int
+        Cap on the RK4 steps.
+
+    Returns
+    -------
+    p_o : ndarray
+        (3,) the view.
+    steps : int
+        RK4 steps of the accepted solution (``NBVResult.iterations``).
+    ok : bool
+        False where the package raises ``SolverError`` (not finite, behind the camera, h increased).
+    """
     T = np.empty((3, 3))
     A = np.empty((3, 3))
     for i in range(3):  # Rᵀ A, then (Rᵀ A) R
@@ -370,9 +424,30 @@ def _axpy(s, a, b):
 
 @_njit
 def _barrier_core(cam, r, R, X, p_o, x_o, rho):
-    """ψ̂, ψ, the smallest signed slack and the gradients (21)-(25) at (r, R): mirrors
-    :func:`mnbv_opt.realize.barrier.sx_barrier_terms` and ``_core_outputs`` (the package's ``core``).
-    Returns ``(psi_hat, psi, margin, g_r (3), w (3))`` with ``∇_R ψ̂ = skew(w)``."""
+    """ψ̂ (19), ψ (13), the smallest signed slack of (14) and the gradients (21)-(25) at (r, R); mirrors
+    :func:`mnbv_opt.realize.barrier.sx_barrier_terms` with ``_core_outputs`` (the ``core`` Function of
+    :func:`~mnbv_opt.realize.barrier.barrier_graphs`, the flow's per-pose evaluation).
+
+    Parameters
+    ----------
+    cam : tuple
+        As for :func:`_observe`.
+    r : tuple
+        The camera position (3 floats).
+    R : ndarray
+        (3, 3) camera rotation.
+    X : ndarray
+        (m, 3) predicted targets that count.
+    p_o, x_o : ndarray
+        The view and the objective's world position, (3,).
+    rho : float
+        ρ of (19).
+
+    Returns
+    -------
+    tuple
+        ``(psi_hat, psi, margin, g_r, w)``, ``g_r = ∇_r ψ̂`` and ``∇_R ψ̂ = skew(w)`` as 3-tuples.
+    """
     f, b, w, _ = cam
     n = X.shape[0]
     B = 0.0
@@ -412,8 +487,24 @@ def _barrier_core(cam, r, R, X, p_o, x_o, rho):
 
 @_njit
 def _w_step(r, R, p_o, x_o, K, h, G_r, G_t):
-    """``δ = -h (I + h J_ψ)⁻¹ G``, the linearly implicit Euler step: mirrors
-    :func:`mnbv_opt.realize.barrier.sx_w_step` (Schur complement, Sherman-Morrison). Returns ``(δr, δθ)``."""
+    """``δ = -h (I + h J_ψ)⁻¹ G``, the linearly implicit Euler step; mirrors
+    :func:`mnbv_opt.realize.barrier.sx_w_step` (the 3x3 Schur complement ``α I + v pᵀ`` solved by
+    Sherman-Morrison).
+
+    Parameters
+    ----------
+    r, R, p_o, x_o : tuple or ndarray
+        The pose, the view and the objective (J_ψ's point).
+    K, h : float
+        The gain of (20a) and the step Δt.
+    G_r, G_t : tuple
+        The field ``G = (K ∇_r ψ̂, w)`` (or its change over a step, for the error estimate).
+
+    Returns
+    -------
+    tuple
+        ``(δr, δθ)``, two 3-tuples.
+    """
     u0, u1, u2 = _rt(R, r[0] - x_o[0], r[1] - x_o[1], r[2] - x_o[2])
     p0, p1, p2 = p_o[0], p_o[1], p_o[2]
     a = 1 + 2 * K * h
@@ -458,12 +549,40 @@ def _psi_floor(r, R, p_o, x_o, g_r):
 
 @_njit
 def _flow(cam, X, p_o, x_o, r0, R0, rho, K, margin, floor_margin, travel, turn_max, stops, dt0):
-    """The barrier flow (20) from (r0, R0) to its stop, one controlled step of the compiled graph
-    (:func:`mnbv_opt.realize.flow_graph._build_step`: stop tests, W-step with the travel and turn caps,
-    Rodrigues, the barrier core at the candidate, the error estimate, acceptance, Δt control, the
-    stall / balance / floor bookkeeping) at a time. ``stops``: :meth:`FlowOptions.stop_vector
-    <mnbv_opt.realize.options.FlowOptions.stop_vector>`. Returns ``(r, R, code, iterations, accepted,
-    dt, psi, psi_hat, margin, path)`` with ``code`` a key of :data:`~mnbv_opt.realize.flow_graph.STATUS`."""
+    """The barrier flow (20) from (r0, R0) to its stop; mirrors :func:`mnbv_opt.realize.flow.realize_flow`,
+    i.e. the compiled step of :func:`mnbv_opt.realize.flow_graph._build_step` repeated until its status
+    is set: the stop tests (in the graph's order of precedence), the W-step with the travel and turn
+    caps, Rodrigues, the barrier core at the candidate, the local error estimate, the acceptance test,
+    the Δt control and the stall / balance / floor bookkeeping.
+
+    Parameters
+    ----------
+    cam : tuple
+        As for :func:`_observe`.
+    X : ndarray
+        (m, 3) predicted targets that must stay in view.
+    p_o, x_o : ndarray
+        The view and the objective's world position, (3,).
+    r0, R0 : ndarray
+        The start pose, (3,) and (3, 3).
+    rho, K : float
+        ρ of (19), K of (20a).
+    margin, floor_margin : float
+        The safety margin every accepted step keeps (m), and the floor stop's (m).
+    travel, turn_max : float
+        Caps on the path length (m) and the summed rotation angle (rad); ``NO_LIMIT`` for none.
+    stops : ndarray
+        :meth:`FlowOptions.stop_vector <mnbv_opt.realize.options.FlowOptions.stop_vector>`.
+    dt0 : float
+        The first trial Δt.
+
+    Returns
+    -------
+    tuple
+        ``(r, R, code, iterations, accepted, dt, psi, psi_hat, margin, path)``: the end pose, the
+        status code (a key of :data:`~mnbv_opt.realize.flow_graph.STATUS`), the steps attempted and
+        accepted, the last Δt, ψ, ψ̂ and the smallest slack there, the camera's path length.
+    """
     grad_tol, psi_tol, max_iter = stops[_GRAD_TOL], stops[_PSI_TOL], stops[_MAX_ITER]
     grow, shrink, dt_max = stops[_GROW], stops[_SHRINK], stops[_DT_MAX]
     view_tol, stall_rtol, stall_steps = stops[_VIEW_TOL], stops[_STALL_RTOL], stops[_STALL_STEPS]
@@ -562,13 +681,40 @@ def _flow(cam, X, p_o, x_o, r0, R0, rho, K, margin, floor_margin, travel, turn_m
 @_njit
 def _frame(cam, r, R, x, P, X_true, F1, W, supremum, L, nbv_tol, max_steps, margin_sigmas, margin_floor,
            rho, K, turn_max, stops, dt0):
-    """One frame from a saved state: observe, filter, objective, next best view, realization set-up
-    and barrier flow (the stages of :func:`mnbv_opt.bench.frame._frame_states`, each mirrored by the
-    kernels above). ``dt0``: the flow's first Δt (the caller's warm-start rule). Returns the predicted filters ``(x_pred, P_pred)``, the
-    view, the NBV's steps, the margin and the flow's ``(r, R, code, iterations, accepted, dt, psi,
-    psi_hat, min margin, path)``. The frame's ``code``: the flow's status code (a key of
-    :data:`~mnbv_opt.realize.flow_graph.STATUS`) when the flow succeeded (as ``Realization.success``), minus
-    it when it did not, :data:`_NBV_FAILED` or :data:`_NO_TARGET` for a frame without a flow."""
+    """One frame from a saved state: observe, filter, objective, next best view, realization set-up and
+    barrier flow; mirrors the body of the loop of :func:`mnbv_opt.bench.frame._frame_states` (and
+    :func:`mnbv_opt.bench.frame.ours_frame`), each stage by the kernel above.
+
+    Parameters
+    ----------
+    cam : tuple
+        As for :func:`_observe`.
+    r, R : ndarray
+        The camera pose of the saved state.
+    x, P : ndarray
+        The saved predicted filters, (n, 9) and (n, 9, 9).
+    X_true : ndarray
+        (n, 3) the true targets of the frame (the observation is their deterministic rounding).
+    F1, W : ndarray
+        The motion model, as for :func:`_filter_step`.
+    supremum : bool
+        The supremum objective (5), else the centroid (6).
+    L, nbv_tol, max_steps :
+        The frame's travel limit (m), the next best view's tolerance (m) and RK4 step cap.
+    margin_sigmas, margin_floor : float
+        The scenario's safety margin rule, ``margin_sigmas sqrt(λ_max) + margin_floor``.
+    rho, K, turn_max, stops, dt0 :
+        The flow's, as for :func:`_flow` (``dt0``: the caller's warm-start rule already applied).
+
+    Returns
+    -------
+    tuple
+        ``(x_pred, P_pred, view, nbv_steps, margin, code, flow)``: the filters predicted to the next
+        frame, the view and its RK4 steps, the realization's margin, the frame's code and the tuple
+        of :func:`_flow`. ``code`` is the flow's status code when the flow succeeded (as
+        ``Realization.success``: a feasible end reached by a normal stop), minus it when not, and
+        ``_NBV_FAILED`` or ``_NO_TARGET`` for a frame that did not reach the flow.
+    """
     n = X_true.shape[0]
     y = np.empty((n, 3))
     S = np.empty((n, 3, 3))
@@ -706,8 +852,20 @@ class NumbaFrame:
         self.stops = np.array(flow.stop_vector(), float)
 
     def __call__(self, state, X_true) -> NumbaFrameResult:
-        """Frame from ``state = (r, R, predicted filters, dt_flow or None)`` (as saved by
-        :func:`mnbv_opt.bench.frame._frame_states`) with the true targets ``X_true`` (n, 3) of that frame."""
+        """One frame from a saved state.
+
+        Parameters
+        ----------
+        state : tuple
+            ``(r, R, predicted filters, flow Δt or None)``, as saved by :func:`mnbv_opt.bench.frame._frame_states`.
+        X_true : ndarray
+            (n, 3) the true targets of that frame.
+
+        Returns
+        -------
+        NumbaFrameResult
+            Its ``(position, rotation, predicted, dt)`` is the next frame's state.
+        """
         r, R, pred, dt_flow = state
         dt0 = self.flow.dt0 if dt_flow is None else max(dt_flow, self.flow.dt0)
         args = (self.cam, np.ascontiguousarray(r, float), np.ascontiguousarray(R, float),
@@ -734,11 +892,24 @@ class NumbaFrame:
 
 
 def numba_realize_flow(spec, options: FlowOptions | None = None, **overrides) -> dict:
-    """The barrier flow of one :class:`~mnbv_opt.realize.spec.RealizationSpec` by :func:`_flow` alone, with
-    the options of :func:`mnbv_opt.realize.flow.realize_flow` (``options``, ``overrides``; default its
-    :data:`~mnbv_opt.realize.flow.DEFAULT_OPTIONS`, the balance and stall stops on), for checking the
-    flow kernel on single instances. Returns a dict: ``position``, ``rotation``, ``status``,
-    ``iterations``, ``accepted``, ``dt``, ``psi``, ``psi_hat``, ``min_fov_margin``, ``path_length``."""
+    """The barrier flow of one instance by the flow kernel alone; mirrors
+    :func:`mnbv_opt.realize.flow.realize_flow` (for checking the kernel on single instances).
+
+    Parameters
+    ----------
+    spec : RealizationSpec
+        The instance (a start inside its margin).
+    options : FlowOptions, optional
+        Default :data:`mnbv_opt.realize.flow.DEFAULT_OPTIONS` (the balance and stall stops on).
+    **overrides
+        Fields of :class:`~mnbv_opt.realize.options.FlowOptions` changed for this call.
+
+    Returns
+    -------
+    dict
+        ``position``, ``rotation``, ``status`` (``Realization.status``'s words), ``iterations``,
+        ``accepted``, ``dt``, ``psi``, ``psi_hat``, ``min_fov_margin``, ``path_length``.
+    """
     if numba is None:
         raise ImportError("the Numba frame peer needs numba (pip install numba)")
     from mnbv_opt.realize.flow import DEFAULT_OPTIONS
@@ -760,9 +931,31 @@ def numba_realize_flow(spec, options: FlowOptions | None = None, **overrides) ->
 
 def numba_frame(scn, objective: str, state, X_true, flow: FlowOptions | None = None,
                 nbv_tol: float | None = None) -> NumbaFrameResult:
-    """One frame of the hybrid loop from a saved state in Numba (see the module docstring); ``flow``
-    and ``nbv_tol`` default to the frame bench's (:data:`mnbv_opt.bench.suite.LOOP`). For repeated
-    calls build a :class:`NumbaFrame` once."""
+    """One frame of the hybrid loop from a saved state in Numba (see the module docstring).
+
+    Parameters
+    ----------
+    scn : Scenario
+        The scenario.
+    objective : {"supremum", "centroid"}
+    state : tuple
+        ``(r, R, predicted filters, flow Δt or None)``, as saved by :func:`mnbv_opt.bench.frame._frame_states`.
+    X_true : ndarray
+        (n, 3) the true targets of that frame.
+    flow : FlowOptions, optional
+        Default the frame bench's, ``mnbv_opt.bench.suite.LOOP.flow``.
+    nbv_tol : float, optional
+        Default ``LOOP.nbv_tol``.
+
+    Returns
+    -------
+    NumbaFrameResult
+
+    Raises
+    ------
+    ImportError
+        Without numba. For repeated calls build a :class:`NumbaFrame` once.
+    """
     from mnbv_opt.bench.suite import LOOP
 
     return NumbaFrame(scn, objective, LOOP.flow if flow is None else flow,
