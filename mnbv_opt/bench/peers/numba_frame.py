@@ -37,6 +37,9 @@ numba is optional (the ``bench`` and ``dev`` extras): this module imports it whe
 the package imports this module only where the peer is used. Without numba :func:`numba_available` is
 False and :func:`numba_frame` raises ``ImportError``; :data:`SKIP_REASON` is what the benchmark reports.
 The kernels are compiled on first use (``cache=True``: later processes load them from numba's cache).
+
+(Over 500 lines, most of them docstrings, and kept as one file: it is one peer, read stage by stage
+against the package's frame, and its kernels call each other, so they compile and cache together.)
 """
 
 from __future__ import annotations
