@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 
+from mnbv_opt.geometry import exp_so3
 from mnbv_opt.planners import PoseOptions, make_planner
 from mnbv_opt.planners import horizon_sqp as hs
 from mnbv_opt.planners.pose_nlp import check_pose
@@ -19,11 +20,13 @@ rh = pytest.importorskip("mnbv_opt.bench.peers.rockit_horizon")
 
 SCN, FRAMES = planner_frames()
 TURN = math.radians(2.5)
-#: objective: relative (measured at most 4e-9); poses: a fraction of a frame's travel and rotation
-#: limits (measured at most 6e-7 of the travel and 4e-6 of the turn, on the N = 5 case: Ipopt stops
-#: ~1e-8 m inside the binding field-of-view rows, which are curved in the rotation)
+#: objective: relative (measured: 1.2e-10 at most); poses: a fraction of a frame's travel and rotation
+#: limits (measured: 2e-8 of the travel and 1.6e-7 of the turn at most, on the N = 5 case: Ipopt stops
+#: ~1e-8 m inside the binding field-of-view rows, which are curved in the rotation, and the objective is
+#: flat to second order along them); the peer with the margin 1 mm lower moves the poses by 2e-3 and 1e-2
+#: of the travel and the objective by 4e-6 and 3e-5: both tolerances tell it apart
 F_RTOL = 1e-6
-POSE_TOL = 2e-5
+POSE_TOL = 1e-5
 
 
 def _problem(index, N, targets, extra=0.0):
@@ -40,23 +43,37 @@ def _problem(index, N, targets, extra=0.0):
 
 
 #: (frame, N, targets, margin raised by (m)): the margins are raised so that field-of-view rows bind at
-#: the optimum while the current pose (the start) stays inside them; the travel limit binds too
+#: the optimum while the current pose stays inside them; the travel limit binds too
 CASES = [(0, 3, 3, 0.25), (1, 5, 2, 0.6)]
+
+
+def _warm_start(prob, frame, N, seed=1, size=0.01):
+    """A start like the receding horizon's warm start: near a solution (the SQP's from the current
+    pose), every pose moved by ``size`` of the limits at random (seeded), projected onto the limits.
+    The problem has several local minima (measured on the first case: 0.652986 and 0.652792, the SQP and
+    Ipopt each reaching a different one from the current pose), so the same-answer check starts both
+    inside one basin."""
+    sol = hs.solve(prob, np.array([frame.position] * N), np.array([frame.rotation] * N), stall_rtol=0.0)
+    assert sol["status"] == "Solve_Succeeded", sol["status"]
+    rng = np.random.default_rng(seed)
+    r = sol["r"] + size * frame.max_travel * rng.normal(size=(N, 3))
+    R = np.array([sol["R"][j] @ exp_so3(size * TURN * rng.normal(size=3)) for j in range(N)])
+    return hs._onto_limits(prob, r, R)
 
 
 @pytest.mark.parametrize("index, N, targets, extra", CASES)
 def test_rockit_peer_reaches_the_sqp_optimum(index, N, targets, extra):
-    """Both from the current pose (every planned pose at it, the cold start of the planner): the SQP
-    run to its step tolerance (no acceptable-level stop), Ipopt on the rockit problem to its
-    tolerance (1e-9). Same objective to F_RTOL (both evaluated by the SQP's own kernels at each
-    solution's poses), same poses to POSE_TOL of the limits, the peer's own criteria equal to the
-    kernels' at its poses (its Kalman chain is the package's), its first pose passing the planner's
-    independent check and every frame's rows holding with the margin. And the comparison can tell a
-    different problem: the peer with the margin 1 mm lower lands elsewhere (measured: the objective
-    4e-6 and 3e-5 lower, the poses 2e-3 and 1e-2 of the travel away)."""
+    """Both from the same start (:func:`_warm_start`): the SQP run to its step tolerance (no
+    acceptable-level stop), Ipopt on the rockit problem to its tolerance (1e-9). Same objective to
+    F_RTOL (both evaluated by the SQP's own kernels at each solution's poses), same poses to POSE_TOL
+    of the limits, the peer's own criteria equal to the kernels' at its poses (its Kalman chain is the
+    package's), its first pose passing the planner's independent check and every frame's rows holding
+    with the margin; the SQP started at the peer's answer stays there (a KKT point of one problem is one
+    of the other). And the comparison can tell a different problem: the peer with the margin 1 mm lower
+    lands elsewhere (measured: the objective 4e-6 and 3e-5 lower, the poses 2e-3 and 1e-2 of the travel
+    away)."""
     frame, keep, prob = _problem(index, N, targets, extra)
-    r = np.array([frame.position] * N)
-    R = np.array([frame.rotation] * N)
+    r, R = _warm_start(prob, frame, N)
     ours = hs.solve(prob, r, R, stall_rtol=0.0)
     assert ours["status"] == "Solve_Succeeded", ours["status"]
     peer = rh.solve(prob, r, R)
@@ -79,6 +96,10 @@ def test_rockit_peer_reaches_the_sqp_optimum(index, N, targets, extra):
     assert check_pose(frame.camera, frame.position, frame.rotation, peer["r"][0], peer["R"][0],
                       frame.positions[keep], prob.margin, frame.max_travel, TURN) == []
     assert peer["defect"] <= 1e-7  # the states' poses are the controls' (the dynamics hold)
+    # the SQP from the peer's answer: converged where it starts
+    back = hs.solve(prob, peer["r"], peer["R"], stall_rtol=0.0)
+    assert back["status"] == "Solve_Succeeded" and back["iterations"] <= 5, (back["status"], back["iterations"])
+    np.testing.assert_allclose(back["r"], peer["r"], rtol=0, atol=POSE_TOL * frame.max_travel)
     # a different problem is told apart
     other = rh.solve(dataclasses.replace(prob, margin=prob.margin - 1e-3), r, R)
     e_other = hs._evaluate(prob, K, other["r"].copy(), other["R"].copy())

@@ -65,11 +65,13 @@ from mnbv_opt.model.posterior import sx_kalman_gain_update, sx_observation_covar
 from mnbv_opt.model.symbolic import sx_criterion, sx_exp_so3, sx_fov_linear
 from mnbv_opt.planners.pose_nlp import MARGIN_PAD, pose_sequence
 
-#: Ipopt's options: those of the single-shooting reference NLP (:data:`~mnbv_opt.planners.pose_nlp.IPOPT_OPTIONS`:
-#: tolerances, no bound relaxation, adaptive barrier, a small first barrier parameter for a start near
-#: the solution) without its dual warm start (rockit's Function takes a primal start only)
+#: Ipopt's options: the tolerances of the single-shooting reference NLP (:data:`~mnbv_opt.planners.pose_nlp.IPOPT_OPTIONS`:
+#: tol 1e-9, constraints 1e-8, no bound relaxation), the adaptive barrier with a small first value (a
+#: start near the solution), without that NLP's LOQO oracle (here it drove μ to 1e-11 within five
+#: iterations and then crawled: 46 iterations from the current pose at N = 5 against 18 with the default
+#: oracle, measured) and without its dual warm start (rockit's Function takes a primal start only)
 IPOPT_OPTIONS = {"print_level": 0, "sb": "yes", "tol": 1e-9, "constr_viol_tol": 1e-8, "bound_relax_factor": 0.0,
-                 "mu_strategy": "adaptive", "mu_oracle": "loqo", "mu_init": 1e-4, "max_iter": 200}
+                 "mu_strategy": "adaptive", "mu_init": 1e-4, "max_iter": 200}
 #: Ipopt's statuses taken as solved
 SOLVED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
