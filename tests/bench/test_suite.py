@@ -102,6 +102,12 @@ def test_quick_pose_planners(quick_json):
     assert po["planners"]["mnbv_nlp"]["ratio_vs_nlp"] == pytest.approx(1.0)
     assert po["planners"]["mnbv_flow"]["ratio_vs_flow"] == pytest.approx(1.0)
     assert "skipped" in po["build"]
+    rp = po["rockit_peer"]  # (the rockit peer of the horizon planner, when rockit is installed)
+    if "skipped" not in rp:
+        assert list(rp) == [f"horizon_{n}" for n in pose.QUICK_STEPS]
+        for d in rp.values():
+            assert _is_stats(d["ours"]) and _is_stats(d["peer"]) and d["ratio_of_medians"] > 0, d
+            assert sum(d["peer_statuses"].values()) == d["frames_timed"] == d["peer"]["n"]
     assert list(po["closed_loop"]) == [f"horizon_{n}" for n in pose.QUICK_STEPS]
     for d in po["closed_loop"].values():  # the horizon flying its own run
         assert _is_stats(d["time"]) and d["frames"] == d["time"]["n"] >= 1 and d["time"]["median"] > 0

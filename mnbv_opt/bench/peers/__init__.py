@@ -8,6 +8,8 @@ they reach the same answers (an independent computation of the same method).
 - :func:`numpy_realize_flow` (:mod:`.numpy_flow`): the barrier flow with the analytic gradients (21)-(25);
 - :func:`pymanopt_realize` (:mod:`.pymanopt_flow`): steepest descent on ψ̂ over R³ × SO(3) (needs pymanopt);
 - :func:`slsqp_check` (:mod:`.slsqp`): SciPy's SLSQP on the realization NLP, an independent check of Ipopt's answer.
+- :mod:`.rockit_horizon`: the receding-horizon planner's NLP as a discrete-time optimal-control problem in rockit
+  (Ipopt), the peer of the structured SQP (needs rockit-meco; imported on use, not here).
 """
 
 from mnbv_opt.bench.peers.numpy_flow import numpy_realize_flow
