@@ -235,7 +235,7 @@ def time_rockit_peer(frames, steps: int, budget_s: float, objective: str = "supr
     from mnbv_opt.planners.pose_nlp import NLPLayout, pose_sequence
 
     blas_threads = rh.single_threaded_blas()
-    clock = time.perf_counter
+    clock, cpu = time.perf_counter, time.process_time
     calls = []
 
     class Capturing(HorizonPlanner):
@@ -243,14 +243,15 @@ def time_rockit_peer(frames, steps: int, budget_s: float, objective: str = "supr
 
         def solve(self, frame, keep, margin, warm, solver):
             x0, _ = self._start(NLPLayout(frame.n, self.options.steps, self.options.objective), warm)
-            t0 = clock()
+            t0, c0 = clock(), cpu()
             res = super().solve(frame, keep, margin, warm, solver)
             calls.append({"frame": frame, "keep": keep.copy(), "margin": margin, "x0": x0, "solver": solver,
-                          "seconds": clock() - t0, "res": res})
+                          "seconds": clock() - t0, "cpu": cpu() - c0, "res": res})
             return res
 
     pl = Capturing(frames[0].camera, PoseOptions(objective=objective, steps=steps))
     ours, peer, ratios, its_ours, its_peer, df, dpose, statuses = [], [], [], [], [], [], [], {}
+    ours_cpu, peer_cpu = [], []
     build_s = first_call_s = None
     spent = 0.0
     enabled = gc.isenabled()
@@ -269,7 +270,9 @@ def time_rockit_peer(frames, steps: int, budget_s: float, objective: str = "supr
             build_s = peer_prob.build_seconds
         gc.disable()
         try:
+            c0 = cpu()
             out = peer_prob.solve(prob, r0, R0)
+            out_cpu = cpu() - c0  # (with the start's simulation: a few ms)
         finally:
             if enabled:
                 gc.enable()
@@ -281,6 +284,8 @@ def time_rockit_peer(frames, steps: int, budget_s: float, objective: str = "supr
         ours.append(c["seconds"])
         peer.append(out["seconds"])
         ratios.append(out["seconds"] / c["seconds"])
+        ours_cpu.append(c["cpu"])
+        peer_cpu.append(out_cpu)
         its_ours.append(c["res"].get("iterations", 0))
         its_peer.append(out["iterations"])
         if c["res"].get("ok"):
@@ -303,6 +308,8 @@ def time_rockit_peer(frames, steps: int, budget_s: float, objective: str = "supr
     return {"planner": f"horizon, N = {steps}", "steps": steps, "frames_timed": len(peer),
             "frames_recorded": len(frames) - 1, "ours": stats(ours), "peer": stats(peer),
             "ratio_of_medians": _ratio(stats(peer), stats(ours)),
+            "ours_cpu": stats(ours_cpu), "peer_cpu": stats(peer_cpu),
+            "ratio_of_cpu_medians": _ratio(stats(peer_cpu), stats(ours_cpu)),
             "ratio_per_frame": {"median": float(med), "p10": float(p10), "p90": float(p90)},
             "iterations_ours_median": float(np.median(its_ours)), "iterations_peer_median": float(np.median(its_peer)),
             "peer_statuses": statuses, "peer_build_s": build_s, "peer_first_call_s": first_call_s,
@@ -339,22 +346,24 @@ def format_rockit_peer(peer: dict) -> list[str]:
     rows = []
     for d in peer.values():
         if "error" in d:
-            rows.append([f"horizon, N = {d['steps']}", "error", d["error"]] + [""] * 8)
+            rows.append([f"horizon, N = {d['steps']}", "error", d["error"]] + [""] * 10)
             continue
         o, p, q = d["ours"], d["peer"], d["ratio_per_frame"]
         st = ", ".join(f"{k} {v}" for k, v in sorted(d["peer_statuses"].items(), key=lambda kv: -kv[1]))
         rows.append([d["planner"], fmt_time(o["median"]), f"{fmt_time(o['p10'])} - {fmt_time(o['p90'])}",
                      fmt_time(p["median"]), f"{fmt_time(p['p10'])} - {fmt_time(p['p90'])}",
                      f"{d['ratio_of_medians']:.3g}x", f"{q['median']:.3g}x ({q['p10']:.3g} - {q['p90']:.3g})",
+                     f"{fmt_time(d['ours_cpu']['median'])} / {fmt_time(d['peer_cpu']['median'])} "
+                     f"({d['ratio_of_cpu_medians']:.3g}x)",
                      f"{d['iterations_ours_median']:g} / {d['iterations_peer_median']:g}",
                      f"{d['objective_rel_diff_median']:.1e} / {d['objective_rel_diff_max']:.1e}",
                      f"{d['frames_timed']}/{d['frames_recorded']}",
                      f"{fmt_time(d['peer_build_s'])} + {fmt_time(d['peer_first_call_s'])}", st])
     lines += _rows_table(rows, ["planner", "ours (SQP)", "p10 - p90", "rockit", "p10 - p90", "ratio of medians",
-                                "ratio per frame (p10 - p90)", "iterations ours / rockit",
+                                "ratio per frame (p10 - p90)", "CPU medians ours / rockit (ratio)", "iterations ours / rockit",
                                 "objective rel. diff median / max", "frames", "rockit build + first call",
                                 "rockit statuses"])
-    lines.append("  ratio: rockit / ours; the SQP stops at its acceptable level (objective still by less than 1e-4 over "
+    lines.append("  ratio: rockit / ours (wall clock; CPU: the process's CPU time, which a loaded machine inflates less); the SQP stops at its acceptable level (objective still by less than 1e-4 over "
                  "3 steps) with the planner's warm multipliers, Ipopt at tol 1e-9 from the primal start: the objective "
                  "columns say how far apart the two answers are (both evaluated by the SQP's kernels)")
     return lines

@@ -47,7 +47,13 @@ machine, not compiled).
 
 What differs from the package's solver: Ipopt (interior point) rather than an active-set SQP; the
 start is primal only (rockit's ``to_function`` takes no multipliers); the Kalman chain is carried as
-states (45 + 9 per target per node) rather than eliminated.
+states (45 + 9 per target per node) rather than eliminated; the rotation limit is ``‖w‖² <= 1`` on the
+step's rotation vector (as in :mod:`~mnbv_opt.planners.pose_nlp`) rather than the SQP's chordal trace
+row (the same set). The problem has several local minima: from the current pose (a cold start) the
+SQP and Ipopt can reach different ones, and Ipopt may not converge at all on a tight margin (measured:
+200 iterations on a test case whose margin binds at every frame, with the monotone and the adaptive
+barrier alike, where the SQP converges in 16); near a solution, the receding horizon's warm start,
+both reach the same point (tests/bench/test_rockit_horizon.py).
 """
 
 from __future__ import annotations
@@ -68,8 +74,9 @@ from mnbv_opt.planners.pose_nlp import MARGIN_PAD, pose_sequence
 #: Ipopt's options: the tolerances of the single-shooting reference NLP (:data:`~mnbv_opt.planners.pose_nlp.IPOPT_OPTIONS`:
 #: tol 1e-9, constraints 1e-8, no bound relaxation), the adaptive barrier with a small first value (a
 #: start near the solution), without that NLP's LOQO oracle (here it drove μ to 1e-11 within five
-#: iterations and then crawled: 46 iterations from the current pose at N = 5 against 18 with the default
-#: oracle, measured) and without its dual warm start (rockit's Function takes a primal start only)
+#: iterations and then crawled: 46 iterations from the current pose at N = 5 against 30 with the default
+#: oracle, and from starts near the solution it spent its 200 iterations on both cases of the test,
+#: measured) and without its dual warm start (rockit's Function takes a primal start only)
 IPOPT_OPTIONS = {"print_level": 0, "sb": "yes", "tol": 1e-9, "constr_viol_tol": 1e-8, "bound_relax_factor": 0.0,
                  "mu_strategy": "adaptive", "mu_init": 1e-4, "max_iter": 200}
 #: Ipopt's statuses taken as solved
