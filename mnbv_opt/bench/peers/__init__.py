@@ -10,7 +10,9 @@ they reach the same answers (an independent computation of the same method).
 - :func:`slsqp_check` (:mod:`.slsqp`): SciPy's SLSQP on the realization NLP, an independent check of Ipopt's answer;
 - :mod:`.numba_frame`: the whole frame (observe, filter, objective, next best view, margin, barrier flow) as
   ``@numba.njit`` kernels with the package's step rules (needs numba; not imported here, so that importing
-  the peers does not import numba: ``from mnbv_opt.bench.peers.numba_frame import NumbaFrame``).
+  the peers does not import numba: ``from mnbv_opt.bench.peers.numba_frame import NumbaFrame``);
+- :mod:`.rockit_horizon`: the receding-horizon planner's NLP as a discrete-time optimal-control problem in rockit
+  (Ipopt), the peer of the structured SQP (needs rockit-meco; imported on use, not here).
 """
 
 from mnbv_opt.bench.peers.numpy_flow import numpy_realize_flow
