@@ -349,6 +349,7 @@ def solve(prob: HorizonProblem, r: np.ndarray, R: np.ndarray, lam0: dict | None 
         mu, lam = mu * gain, lam * gain
         e = _evaluate(prob, K, r, R, weights(om), mu, lam)
     f_start, viol_start = e.f, float(e.viol.max(initial=0.0))
+    best = (r.copy(), R.copy(), om, mu, lam, e) if viol_start <= FEAS_TOL else None  # (the best feasible iterate)
     for its in range(1, max_iter + 1):  # noqa: B007 (the count is returned)
         # ---- the QP at the iterate: its constraint rows (layout: :class:`_Rows`)
         rows.fill(A, lba, uba, e, prob.scale, D)
@@ -453,10 +454,18 @@ def solve(prob: HorizonProblem, r: np.ndarray, R: np.ndarray, lam0: dict | None 
         elif ymax >= 0.99 * delta:
             delta = min(2.0 * delta, TRUST)
         history.append((e.f, ymax, float(e.viol.max(initial=0.0)), alpha))
+        if history[-1][2] <= FEAS_TOL and (best is None or e.f < best[-1].f):
+            best = (r.copy(), R.copy(), om, mu, lam, e)
         if (len(history) > STALL_STEPS and history[-1][2] <= FEAS_TOL
                 and history[-1 - STALL_STEPS][0] - e.f <= stall_rtol * abs(e.f)):
             status = "Solved_To_Acceptable_Level"  # (feasible, and the objective has stopped moving)
             break
+    if (status == "Maximum_Iterations_Exceeded" and best is not None
+            and (e.viol.max(initial=0.0) > FEAS_TOL or best[-1].f < e.f)):
+        # the budget ran out at a point that is infeasible (or worse than one seen): the best feasible
+        # iterate instead (the planner then uses it if it improves on the start; riding the constraints
+        # over many frames, the iterates may alternate between feasible and a few nanometres outside)
+        r, R, om, mu, lam, e = best
     return {"status": status, "iterations": its, "r": r, "R": R, "h": e.h, "viol": float(e.viol.max(initial=0.0)),
             "lam": {"om": om, "mu": mu / gain, "lam": lam / gain}, "history": history, "last_step": last_step,
             "f": e.f, "f_start": f_start, "viol_start": viol_start}

@@ -280,3 +280,33 @@ def test_a_spent_budget_leaves_a_feasible_improved_plan(monkeypatch):
     plan = pl.plan(frame)
     assert plan.status == "converged"
     assert pl.last["status"] == "Iteration_Budget_Spent"
+
+
+def test_a_spent_budget_returns_the_best_feasible_iterate():
+    """When the iterations run out, the solver returns the feasible iterate with the lowest objective
+    seen so far (the start included) rather than the last one, which may lie a few nanometres outside
+    a row (the horizon's target loss on the rings, docs/planners.md); with none feasible, the last.
+    Checked against the iterates of one long run (the iteration is deterministic: a run with budget k
+    takes the first k steps of it), from infeasible starts (a margin raised so that the rows bind)."""
+    exercised = False
+    for frame in EASY[:2]:
+        pl = make_planner("horizon", frame.camera, PoseOptions(steps=3))
+        s_now = float(frame.slack[frame.keep].min())  # (the margin 5 mm beyond the current slack)
+        prob = dataclasses.replace(pl.horizon_problem(frame, frame.keep, frame.margin), margin=s_now + 0.005)
+        r, R = np.array([frame.position] * 3), np.array([frame.rotation] * 3)
+        full = hs.solve(prob, r, R, max_iter=25, stall_rtol=0)
+        assert full["viol_start"] > hs.FEAS_TOL  # (the start is infeasible)
+        hist = full["history"]
+        for k in range(1, len(hist) + 1):
+            out = hs.solve(prob, r, R, max_iter=k, stall_rtol=0)
+            if out["status"] != "Maximum_Iterations_Exceeded":
+                continue
+            assert out["history"] == hist[:k]
+            feasible = [h[0] for h in hist[:k] if h[2] <= hs.FEAS_TOL]
+            if feasible:
+                assert out["viol"] <= hs.FEAS_TOL
+                assert out["f"] == min(feasible)
+                exercised |= hist[k - 1][2] > hs.FEAS_TOL or hist[k - 1][0] > min(feasible)
+            else:
+                assert out["f"] == hist[k - 1][0]
+    assert exercised  # (some budget ended where the last iterate was not the best feasible one)
