@@ -43,8 +43,9 @@ quadratic. Globalization: an ℓ∞ trust box, a backtracking line search on the
 the rotation causes the Maratos effect) and a filter-like acceptance of feasible points that decrease
 f; after every step the limits are projected exactly (:func:`_onto_limits`) and the epigraph
 variables reset to the current supremum. Converged when the step is below :data:`STEP_TOL` (scaled)
-and the constraints hold to :data:`FEAS_TOL`; when :data:`MAX_ITER` is spent at a feasible point
-the planner may still use it (:class:`~mnbv_opt.planners.horizon.HorizonPlanner`).
+and the constraints hold to :data:`FEAS_TOL`; when :data:`MAX_ITER` is spent, the best feasible
+iterate seen is returned (the last one may lie nanometres outside a row), and the planner may still
+use it (:class:`~mnbv_opt.planners.horizon.HorizonPlanner`).
 """
 
 from __future__ import annotations
