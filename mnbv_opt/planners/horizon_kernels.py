@@ -239,19 +239,26 @@ def mapped(F: ca.Function, k: int) -> Buffered:
         return B
 
 
+def _chain_inputs(C: Buffered, prob, r: np.ndarray, Rv: np.ndarray) -> Buffered:
+    """``C`` (a chain kernel mapped over the objective targets) with its first four inputs filled: the
+    targets' predictions and the poses (a mapped Function's inputs are the instances' side by side, each
+    column-major)."""
+    k = prob.Zo.shape[0]
+    a = C.args
+    a[0][:] = prob.Zo.ravel()
+    a[1][:] = np.transpose(prob.Uo, (0, 2, 1)).ravel()
+    a[2][:] = np.tile(r.ravel(), k)
+    a[3][:] = np.tile(Rv.ravel(), k)
+    return C
+
+
 def chain(prob, K: Kernels, r: np.ndarray, Rv: np.ndarray, om: np.ndarray) -> dict:
     """The objective targets' chains along the poses (:func:`build_chain_kernel`, mapped over the
     targets), unpacked into row-major arrays (target first); ``prob`` a
     :class:`~mnbv_opt.planners.horizon_sqp.HorizonProblem`."""
     k, N = prob.Zo.shape[0], prob.steps
-    C = mapped(K.chain, k)
-    a = C.args
-    # (a mapped Function's inputs and outputs are the instances' side by side, each column-major)
-    a[0][:] = prob.Zo.ravel()
-    a[1][:] = np.transpose(prob.Uo, (0, 2, 1)).ravel()
-    a[2][:] = np.tile(r.ravel(), k)
-    a[3][:] = np.tile(Rv.ravel(), k)
-    a[4][:] = om.ravel()
+    C = _chain_inputs(mapped(K.chain, k), prob, r, Rv)
+    C.args[4][:] = om.ravel()
     res = C()
 
     def cm(i, shape):  # output i, per target, as row-major matrices of ``shape`` (column-major in the buffer)
@@ -265,19 +272,7 @@ def chain(prob, K: Kernels, r: np.ndarray, Rv: np.ndarray, om: np.ndarray) -> di
 def chain_values(prob, K: Kernels, r: np.ndarray, Rv: np.ndarray) -> np.ndarray:
     """The criteria (k, N) of the objective targets' chains along the poses (:func:`build_chain_values_kernel`)."""
     k, N = prob.Zo.shape[0], prob.steps
-    C = mapped(K.values, k)
-    a = C.args
-    a[0][:] = prob.Zo.ravel()
-    a[1][:] = np.transpose(prob.Uo, (0, 2, 1)).ravel()
-    a[2][:] = np.tile(r.ravel(), k)
-    a[3][:] = np.tile(Rv.ravel(), k)
-    return C()[0].reshape(k, N).copy()
-
-
-def _lower_pairs(N: int) -> tuple[np.ndarray, np.ndarray]:
-    """The index pairs (m, l), l <= m < N, m-major."""
-    im, il = np.tril_indices(N)
-    return im, il
+    return _chain_inputs(mapped(K.values, k), prob, r, Rv)()[0].reshape(k, N).copy()
 
 
 def objective_hessian(prob, K: Kernels, e) -> np.ndarray:
@@ -301,7 +296,7 @@ def objective_hessian(prob, K: Kernels, e) -> np.ndarray:
     # the coupling: -2 Σ_m Σ_d Y_m[:, d]ᵀ Z_m Y_m[:, d], Y_m = Σ_{l<=m} ψ_ml dS_l Ẽ_ml (9x3, linear in ξ);
     # T[t, m, l] = ψ_ml dS_l Ẽ_ml (as [d, i, c]) on the pairs l <= m only (the others are zero), and
     # frame m's term touches the first m + 1 frames' block only
-    im, il = _lower_pairs(N)
+    im, il = np.tril_indices(N)  # (the pairs (m, l), l <= m, m-major)
     P1 = ch["psi"][:, im, il] @ dSm[:, il].reshape(k, -1, 3, 18)  # [t, p, i, (b, c)]
     Tp = np.swapaxes(P1.reshape(k, -1, 9, 3, 6), -1, -2) @ ch["Et"][:, im, il][:, :, None]  # [t, p, i, c, d]
     T = np.zeros((k, N, N, 3, 9, 6))

@@ -320,14 +320,13 @@ def solve(prob: HorizonProblem, r: np.ndarray, R: np.ndarray, lam0: dict | None 
     ny = 6 * N
     nt = N if sup else 0
     nv = ny + nt + N  # y, δt, the elastic slacks
-    rows_epi = [(i, j) for j in range(N) for i in range(k)] if sup else []
-    nfov = 5 * n * N
-    n_epi = len(rows_epi)
-    nc = len(rows_epi) + nfov + 2 * N
+    rows = _Rows(N, n, k if sup else 0, prob.turn < math.pi)
+    rows_epi = [(i, j) for j in range(N) for i in range(k)] if sup else []  # (the epigraph rows' (i, j))
+    n_epi, nfov = rows.n_epi, rows.nfov
+    nc = n_epi + nfov + 2 * N
     A = np.zeros((nc, nv))
     Hq = np.zeros((nv, nv))
     lba, uba = np.zeros(nc), np.zeros(nc)
-    rows = _Rows(N, n, k if sup else 0, prob.turn < math.pi)
     lbx = np.r_[np.full(ny, -TRUST), np.full(nt, -np.inf), np.zeros(N)]
     ubx = np.r_[np.full(ny, TRUST), np.full(nt, np.inf), np.full(N, np.inf)]
     nu = NU0
@@ -376,7 +375,7 @@ def solve(prob: HorizonProblem, r: np.ndarray, R: np.ndarray, lam0: dict | None 
             grad[:ny] = (weights(om)[:, :, None] * e.Jh).sum((0, 1)) * D
         grad[ny + nt:] = nu
         lbx[:ny], ubx[:ny] = -delta, delta
-        keep = may_bind(A, lba, uba, delta, ny, nt, len(rows_epi), N)
+        keep = may_bind(A, lba, uba, delta, ny, nt, n_epi, N)
         for _ in range(2):  # (ν raised once, up to NU_MAX, when the QP keeps an elastic slack: a violation)
             grad[ny + nt:] = nu
             ok, d, lam_a = solve_qp(Hq, grad, A, lba, uba, lbx, ubx, keep)
