@@ -20,9 +20,6 @@ one the closed forms :func:`sigma_and_derivatives`, :func:`h_gradient_analytic` 
 (``σ_z(z)² I``); the other beliefs' gradients are CasADi's automatic differentiation. Only the relative
 stage uses a belief: the objective, the realization and the filter keep the true model.
 
-(Just over 500 lines and kept as one file: the compiled next best view and its NumPy closed form,
-two implementations of one formula that the tests hold against each other, are read side by side.)
-
 (Just over 500 lines and kept as one file: the relative next best view's flow, its step control and
 the closed-form gradient it is tested against are one formula's home; split, each half would import
 the other's internals.)

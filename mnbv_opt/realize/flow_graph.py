@@ -18,10 +18,6 @@ unchanged.
 (Over 500 lines and kept whole on purpose: the state layout :data:`STATE`, the parameter layout
 :data:`PAR`, the step graph that reads both by index and the runner that packs them are one
 contract; split across files, a change to one layout would be read away from the code it breaks.)
-
-(Over 500 lines and kept as one file: the step graph, its state layout and the runner that reads
-that layout through zero-copy buffers change together; split, the layout's offsets would live in two
-places.)
 """
 
 from __future__ import annotations
